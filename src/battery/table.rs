@@ -1,0 +1,292 @@
+//! Monotone piecewise-linear lookup tables: the one type behind the
+//! OCV→SOC map and the kb(SOC) gain, so both interpolate and clamp alike.
+
+use serde::{Deserialize, Serialize};
+
+/// Whether the table's values must rise or fall along x.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Monotonicity {
+    /// Values never decrease (OCV against SOC).
+    Increasing,
+    /// Values never increase (kb against SOC).
+    Decreasing,
+}
+
+/// Why a list of knots is not a usable table.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum TableError {
+    #[error("needs at least 2 points, got {0}")]
+    TooFewPoints(usize),
+    #[error("point {index} is not a finite number")]
+    NotFinite { index: usize },
+    #[error("x must strictly increase: point {index} has x = {x} after {prev}")]
+    XNotIncreasing { index: usize, x: f64, prev: f64 },
+    #[error("values must be {expected}: point {index} has {y} after {prev}")]
+    NotMonotone {
+        index: usize,
+        y: f64,
+        prev: f64,
+        expected: &'static str,
+    },
+}
+
+/// Knots `(x, y)` with strictly increasing x and monotone y. Evaluation
+/// interpolates linearly and clamps to the end values outside the range.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(try_from = "Vec<[f64; 2]>", into = "Vec<[f64; 2]>")]
+pub struct Table {
+    xs: Vec<f64>,
+    ys: Vec<f64>,
+    increasing: bool,
+}
+
+impl Table {
+    /// Builds a table whose values follow `monotonicity`.
+    pub fn new(points: &[[f64; 2]], monotonicity: Monotonicity) -> Result<Self, TableError> {
+        let table = Self::from_points(points)?;
+        let want_increasing = monotonicity == Monotonicity::Increasing;
+        if table.increasing != want_increasing && table.ys.first() != table.ys.last() {
+            // Find the first point that breaks the wanted direction.
+            for i in 1..table.ys.len() {
+                let (prev, y) = (table.ys[i - 1], table.ys[i]);
+                if (want_increasing && y < prev) || (!want_increasing && y > prev) {
+                    return Err(TableError::NotMonotone {
+                        index: i,
+                        y,
+                        prev,
+                        expected: if want_increasing {
+                            "non-decreasing"
+                        } else {
+                            "non-increasing"
+                        },
+                    });
+                }
+            }
+        }
+        Ok(Self {
+            increasing: want_increasing,
+            ..table
+        })
+    }
+
+    /// Builds a table monotone in either direction (the direction is taken
+    /// from the first and last values).
+    fn from_points(points: &[[f64; 2]]) -> Result<Self, TableError> {
+        if points.len() < 2 {
+            return Err(TableError::TooFewPoints(points.len()));
+        }
+        for (index, p) in points.iter().enumerate() {
+            if !p[0].is_finite() || !p[1].is_finite() {
+                return Err(TableError::NotFinite { index });
+            }
+        }
+        for i in 1..points.len() {
+            if points[i][0] <= points[i - 1][0] {
+                return Err(TableError::XNotIncreasing {
+                    index: i,
+                    x: points[i][0],
+                    prev: points[i - 1][0],
+                });
+            }
+        }
+        let increasing = points[points.len() - 1][1] >= points[0][1];
+        for i in 1..points.len() {
+            let (prev, y) = (points[i - 1][1], points[i][1]);
+            if (increasing && y < prev) || (!increasing && y > prev) {
+                return Err(TableError::NotMonotone {
+                    index: i,
+                    y,
+                    prev,
+                    expected: if increasing {
+                        "non-decreasing"
+                    } else {
+                        "non-increasing"
+                    },
+                });
+            }
+        }
+        Ok(Self {
+            xs: points.iter().map(|p| p[0]).collect(),
+            ys: points.iter().map(|p| p[1]).collect(),
+            increasing,
+        })
+    }
+
+    /// Index `i` of the segment `[xs[i], xs[i+1]]` holding `x` (clamped).
+    fn segment(&self, x: f64) -> usize {
+        let n = self.xs.len();
+        match self.xs.partition_point(|&k| k <= x) {
+            0 => 0,
+            p if p >= n => n - 2,
+            p => p - 1,
+        }
+    }
+
+    /// The value at `x`, clamped to the end values outside the knots.
+    /// A NaN `x` yields the value at the lowest knot rather than NaN.
+    pub fn eval(&self, x: f64) -> f64 {
+        let n = self.xs.len();
+        if x.is_nan() || x <= self.xs[0] {
+            return self.ys[0];
+        }
+        if x >= self.xs[n - 1] {
+            return self.ys[n - 1];
+        }
+        let i = self.segment(x);
+        let (x0, x1, y0, y1) = (self.xs[i], self.xs[i + 1], self.ys[i], self.ys[i + 1]);
+        y0 + (y1 - y0) * (x - x0) / (x1 - x0)
+    }
+
+    /// dy/dx of the segment holding `x` (0 outside the knots, where the
+    /// table is clamped).
+    pub fn slope(&self, x: f64) -> f64 {
+        let n = self.xs.len();
+        if x.is_nan() || x < self.xs[0] || x > self.xs[n - 1] {
+            return 0.0;
+        }
+        let i = self.segment(x);
+        (self.ys[i + 1] - self.ys[i]) / (self.xs[i + 1] - self.xs[i])
+    }
+
+    /// The x at which the table reaches `y`, clamped to the knot range. Flat
+    /// stretches return their lowest x. Used to read SOC from a rested
+    /// voltage through the SOC→OCV table.
+    pub fn invert(&self, y: f64) -> f64 {
+        let n = self.xs.len();
+        if y.is_nan() {
+            return self.xs[0];
+        }
+        let (lo_y, hi_y) = if self.increasing {
+            (self.ys[0], self.ys[n - 1])
+        } else {
+            (self.ys[n - 1], self.ys[0])
+        };
+        if y <= lo_y {
+            return if self.increasing { self.xs[0] } else { self.xs[n - 1] };
+        }
+        if y >= hi_y {
+            return if self.increasing { self.xs[n - 1] } else { self.xs[0] };
+        }
+        for i in 0..n - 1 {
+            let (y0, y1) = (self.ys[i], self.ys[i + 1]);
+            let inside = if self.increasing {
+                y >= y0 && y <= y1
+            } else {
+                y <= y0 && y >= y1
+            };
+            if inside {
+                if y1 == y0 {
+                    return self.xs[i];
+                }
+                return self.xs[i] + (self.xs[i + 1] - self.xs[i]) * (y - y0) / (y1 - y0);
+            }
+        }
+        self.xs[n - 1]
+    }
+
+    /// The knots, as `(x, y)` pairs.
+    pub fn points(&self) -> impl Iterator<Item = (f64, f64)> + '_ {
+        self.xs.iter().copied().zip(self.ys.iter().copied())
+    }
+
+    /// Lowest and highest x.
+    pub fn x_range(&self) -> (f64, f64) {
+        (self.xs[0], self.xs[self.xs.len() - 1])
+    }
+
+    /// Whether values rise along x.
+    pub fn is_increasing(&self) -> bool {
+        self.increasing
+    }
+}
+
+impl TryFrom<Vec<[f64; 2]>> for Table {
+    type Error = TableError;
+
+    fn try_from(points: Vec<[f64; 2]>) -> Result<Self, Self::Error> {
+        Self::from_points(&points)
+    }
+}
+
+impl From<Table> for Vec<[f64; 2]> {
+    fn from(t: Table) -> Self {
+        t.points().map(|(x, y)| [x, y]).collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn ocv() -> Table {
+        Table::new(
+            &[[0.0, 13.0], [10.0, 15.0], [50.0, 15.6], [100.0, 16.8]],
+            Monotonicity::Increasing,
+        )
+        .unwrap()
+    }
+
+    #[test]
+    fn interpolates_between_knots() {
+        let t = ocv();
+        assert!((t.eval(5.0) - 14.0).abs() < 1e-12);
+        assert!((t.eval(75.0) - 16.2).abs() < 1e-12);
+        assert_eq!(t.eval(10.0), 15.0);
+    }
+
+    #[test]
+    fn clamps_outside_and_on_nan() {
+        let t = ocv();
+        assert_eq!(t.eval(-5.0), 13.0);
+        assert_eq!(t.eval(150.0), 16.8);
+        assert_eq!(t.eval(f64::NAN), 13.0);
+        assert_eq!(t.invert(10.0), 0.0);
+        assert_eq!(t.invert(20.0), 100.0);
+        assert_eq!(t.invert(f64::NAN), 0.0);
+    }
+
+    #[test]
+    fn invert_is_the_inverse_of_eval() {
+        let t = ocv();
+        for soc in [0.5, 3.0, 10.0, 33.3, 77.7, 99.9] {
+            assert!((t.invert(t.eval(soc)) - soc).abs() < 1e-9, "soc {soc}");
+        }
+        let kb = Table::new(&[[0.0, 2.0], [50.0, 1.2], [100.0, 1.0]], Monotonicity::Decreasing)
+            .unwrap();
+        assert!((kb.invert(kb.eval(70.0)) - 70.0).abs() < 1e-9);
+        assert_eq!(kb.invert(3.0), 0.0);
+        assert_eq!(kb.invert(0.5), 100.0);
+    }
+
+    #[test]
+    fn slope_is_the_segment_gradient() {
+        let t = ocv();
+        assert!((t.slope(5.0) - 0.2).abs() < 1e-12);
+        assert!((t.slope(60.0) - 0.024).abs() < 1e-12);
+        assert_eq!(t.slope(-1.0), 0.0);
+    }
+
+    #[test]
+    fn rejects_bad_knots() {
+        assert_eq!(
+            Table::new(&[[0.0, 1.0]], Monotonicity::Increasing),
+            Err(TableError::TooFewPoints(1))
+        );
+        assert!(matches!(
+            Table::new(&[[0.0, 1.0], [0.0, 2.0]], Monotonicity::Increasing),
+            Err(TableError::XNotIncreasing { index: 1, .. })
+        ));
+        assert!(matches!(
+            Table::new(&[[0.0, 1.0], [5.0, 3.0], [9.0, 2.0]], Monotonicity::Increasing),
+            Err(TableError::NotMonotone { index: 2, .. })
+        ));
+        assert!(matches!(
+            Table::new(&[[0.0, 1.0], [5.0, 3.0]], Monotonicity::Decreasing),
+            Err(TableError::NotMonotone { index: 1, .. })
+        ));
+        assert!(matches!(
+            Table::new(&[[0.0, f64::NAN], [5.0, 3.0]], Monotonicity::Increasing),
+            Err(TableError::NotFinite { index: 0 })
+        ));
+    }
+}

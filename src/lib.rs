@@ -1,0 +1,21 @@
+//! socpilot: a battery-aware companion service for multirotors.
+//!
+//! It measures a LiPo pack, estimates its state of charge (SOC) and scales
+//! the thrust command by the battery gain kb(SOC) (Podhradský, Coopmans and
+//! Jensen 2014, eq. 15), so an altitude loop tuned on a full pack behaves the
+//! same on an empty one.
+//!
+//! # Layout
+//! - [`units`], [`sample`], [`validate`]: small shared types.
+//! - [`battery`]: pure science — tables, pack profiles, the Chen–Rincón-Mora
+//!   pack model and the SOC estimator.
+//! - `control`: pure control — kb compensator, eq. 15 altitude PID, thrust
+//!   output modes.
+//! - [`pipeline`]: the one sans-IO step Sample → Estimate → kb → Command that
+//!   the daemon and the simulator both drive.
+//! - [`config`]: the TOML configuration and its validation.
+
+pub mod battery;
+pub mod sample;
+pub mod units;
+pub mod validate;

@@ -1,0 +1,70 @@
+//! One measurement of the pack, as the hardware front-end (or the simulator)
+//! hands it to the pipeline.
+
+use crate::units::{Amps, Seconds, Volts};
+
+/// Why a sample cannot be trusted. The estimator skips such samples; the
+/// daemon reports the reason.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum InvalidReason {
+    /// An ADC code sat at the rail (0 or full scale): open or shorted input.
+    StuckCode,
+    /// Per-cell voltage outside the plausible window.
+    CellVoltageOutOfRange,
+    /// Current beyond the sensor's measuring range.
+    CurrentOutOfRange,
+    /// The bus transfer failed; no reading was obtained.
+    BusError,
+    /// A value was NaN or infinite.
+    NotFinite,
+}
+
+impl std::fmt::Display for InvalidReason {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Self::StuckCode => "ADC code stuck at a rail",
+            Self::CellVoltageOutOfRange => "cell voltage outside the plausible window",
+            Self::CurrentOutOfRange => "current beyond the sensor range",
+            Self::BusError => "I2C transfer failed",
+            Self::NotFinite => "non-finite value",
+        })
+    }
+}
+
+/// Raw ADC codes behind a sample, kept for logs and calibration.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct RawCounts {
+    pub voltage: u16,
+    pub current: u16,
+}
+
+/// A pack measurement at one instant of the monotonic clock.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Sample {
+    pub t: Seconds,
+    pub volts: Volts,
+    pub amps: Amps,
+    pub raw: Option<RawCounts>,
+    pub validity: Result<(), InvalidReason>,
+}
+
+impl Sample {
+    /// A valid sample without raw counts (simulation, tests, replayed logs).
+    pub fn new(t: Seconds, volts: Volts, amps: Amps) -> Self {
+        Self {
+            t,
+            volts,
+            amps,
+            raw: None,
+            validity: Ok(()),
+        }
+    }
+
+    /// Whether the estimator may use it: marked valid and all values finite.
+    pub fn is_usable(&self) -> bool {
+        self.validity.is_ok()
+            && self.t.0.is_finite()
+            && self.volts.0.is_finite()
+            && self.amps.0.is_finite()
+    }
+}
