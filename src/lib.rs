@@ -19,3 +19,4 @@ pub mod battery;
 pub mod sample;
 pub mod units;
 pub mod validate;
+pub mod config;

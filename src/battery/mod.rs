@@ -1,3 +1,5 @@
 //! Battery science: no I/O, no clock reads. Time is always passed in.
 
+pub mod model;
+pub mod profile;
 pub mod table;

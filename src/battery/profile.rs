@@ -1,0 +1,501 @@
+//! Pack profiles: everything socpilot knows about one kind of pack —
+//! capacity, cells, the OCV→SOC and kb(SOC) tables, charge-state thresholds
+//! and the equivalent-circuit parameters. Built-ins ship as TOML in
+//! config/batteries/ and are compiled in.
+
+use serde::{Deserialize, Serialize};
+
+use crate::battery::table::{Monotonicity, Table};
+use crate::validate::{FieldError, check_positive, check_range};
+
+/// The profiles compiled into the binary, by name.
+pub const BUILTIN: &[(&str, &str)] = &[
+    (
+        "maxamps-11000-4s",
+        include_str!("../../config/batteries/maxamps-11000-4s.toml"),
+    ),
+    (
+        "zippy-5000-4s",
+        include_str!("../../config/batteries/zippy-5000-4s.toml"),
+    ),
+];
+
+/// Why a profile could not be loaded.
+#[derive(Debug, thiserror::Error)]
+pub enum ProfileError {
+    /// Not TOML, or a key of the wrong type or unknown.
+    #[error("{key}: {message}")]
+    Parse { key: String, message: String },
+    /// Parsed, but a value makes no sense.
+    #[error(transparent)]
+    Invalid(#[from] FieldError),
+    /// No built-in profile has that name.
+    #[error("no built-in pack profile named {name:?} (built-ins: {known})")]
+    UnknownBuiltin { name: String, known: String },
+}
+
+/// Charge-state boundaries on SOC, strictly descending.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Thresholds {
+    /// Below this SOC the pack is LOW.
+    pub low_pct: f64,
+    /// Below this SOC the pack is CRITICAL.
+    pub critical_pct: f64,
+    /// Below this SOC the pack is EMERGENCY: land now.
+    pub emergency_pct: f64,
+}
+
+impl Thresholds {
+    pub fn validate(&self) -> Result<(), FieldError> {
+        check_range("low_pct", self.low_pct, 0.0, 100.0)?;
+        check_range("critical_pct", self.critical_pct, 0.0, 100.0)?;
+        check_range("emergency_pct", self.emergency_pct, 0.0, 100.0)?;
+        if self.critical_pct >= self.low_pct {
+            return Err(FieldError::new(
+                "critical_pct",
+                format!(
+                    "must be below low_pct ({} >= {})",
+                    self.critical_pct, self.low_pct
+                ),
+            ));
+        }
+        if self.emergency_pct >= self.critical_pct {
+            return Err(FieldError::new(
+                "emergency_pct",
+                format!(
+                    "must be below critical_pct ({} >= {})",
+                    self.emergency_pct, self.critical_pct
+                ),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// One line of the paper's Table 2: kb = alpha·SOC + k for SOC in
+/// [soc_from, soc_to] percent.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct KbSegment {
+    pub soc_from: f64,
+    pub soc_to: f64,
+    pub alpha: f64,
+    pub k: f64,
+}
+
+impl KbSegment {
+    fn at(&self, soc: f64) -> f64 {
+        self.alpha * soc + self.k
+    }
+}
+
+/// kb(SOC) as given: the paper's segments, or knots directly.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct KbSpec {
+    /// Where the numbers come from.
+    #[serde(default)]
+    pub source: Option<String>,
+    /// Table 2 form. Segments may leave the paper's one-percent gaps
+    /// (10–11, 50–51, 90–91).
+    #[serde(default)]
+    pub segments: Option<Vec<KbSegment>>,
+    /// Knots `[soc_pct, kb]`, as an alternative to `segments`.
+    #[serde(default)]
+    pub points: Option<Vec<[f64; 2]>>,
+}
+
+/// Turns Table 2 segments into one continuous table: a knot at 0 %, at each
+/// seam and at 100 %. At a seam between segments A and B (at A's upper end)
+/// both lines are evaluated there and averaged, which removes the paper's
+/// gaps and 0.001–0.005 jumps without moving kb by more than half a jump.
+pub fn kb_points_from_segments(segments: &[KbSegment]) -> Result<Vec<[f64; 2]>, FieldError> {
+    if segments.is_empty() {
+        return Err(FieldError::new("segments", "needs at least one segment"));
+    }
+    for (i, s) in segments.iter().enumerate() {
+        let key = format!("segments[{i}]");
+        for (name, v) in [
+            ("soc_from", s.soc_from),
+            ("soc_to", s.soc_to),
+            ("alpha", s.alpha),
+            ("k", s.k),
+        ] {
+            if !v.is_finite() {
+                return Err(FieldError::new(
+                    format!("{key}.{name}"),
+                    "must be a finite number",
+                ));
+            }
+        }
+        if s.soc_to <= s.soc_from {
+            return Err(FieldError::new(
+                format!("{key}.soc_to"),
+                format!("must exceed soc_from ({} <= {})", s.soc_to, s.soc_from),
+            ));
+        }
+        if i > 0 {
+            let gap = s.soc_from - segments[i - 1].soc_to;
+            if !(0.0..=1.0).contains(&gap) {
+                return Err(FieldError::new(
+                    format!("{key}.soc_from"),
+                    format!(
+                        "must start where the previous segment ends (at most 1 % later): \
+                         previous ends at {}, this starts at {}",
+                        segments[i - 1].soc_to,
+                        s.soc_from
+                    ),
+                ));
+            }
+        }
+    }
+    let first = segments[0];
+    let last = segments[segments.len() - 1];
+    let mut points = vec![[first.soc_from, first.at(first.soc_from)]];
+    for pair in segments.windows(2) {
+        let seam = pair[0].soc_to;
+        points.push([seam, 0.5 * (pair[0].at(seam) + pair[1].at(seam))]);
+    }
+    points.push([last.soc_to, last.at(last.soc_to)]);
+    Ok(points)
+}
+
+/// Chen–Rincón-Mora cell parameters (PAPER-NOTES.md eqs. 1–6) and how the
+/// cell is scaled to this pack.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelSpec {
+    /// Where the parameters come from.
+    #[serde(default)]
+    pub source: Option<String>,
+    /// Capacity of the cell the k-parameters were fitted on.
+    pub cell_capacity_mah: f64,
+    /// Multiplies every resistance (and divides every capacitance, keeping
+    /// the RC time constants): adapts the fitted cell to a lower-resistance
+    /// pack chemistry.
+    #[serde(default = "one")]
+    pub resistance_scale: f64,
+    /// Added to the cell OCV of eq. 6.
+    #[serde(default)]
+    pub ocv_raise_v: f64,
+    pub k1: f64,
+    pub k2: f64,
+    pub k3: f64,
+    pub k4: f64,
+    pub k5: f64,
+    pub k6: f64,
+    pub k7: f64,
+    pub k8: f64,
+    pub k9: f64,
+    pub k10: f64,
+    pub k11: f64,
+    pub k12: f64,
+    pub k13: f64,
+    pub k14: f64,
+    pub k15: f64,
+    pub k16: f64,
+    pub k17: f64,
+    pub k18: f64,
+    pub k19: f64,
+    pub k20: f64,
+    pub k21: f64,
+}
+
+fn one() -> f64 {
+    1.0
+}
+
+impl ModelSpec {
+    /// The k-parameters in paper order (k1 first).
+    pub fn k(&self) -> [f64; 21] {
+        [
+            self.k1, self.k2, self.k3, self.k4, self.k5, self.k6, self.k7, self.k8, self.k9,
+            self.k10, self.k11, self.k12, self.k13, self.k14, self.k15, self.k16, self.k17,
+            self.k18, self.k19, self.k20, self.k21,
+        ]
+    }
+
+    fn validate(&self) -> Result<(), FieldError> {
+        check_positive("cell_capacity_mah", self.cell_capacity_mah)?;
+        check_positive("resistance_scale", self.resistance_scale)?;
+        check_range("ocv_raise_v", self.ocv_raise_v, -1.0, 1.0)?;
+        for (i, k) in self.k().iter().enumerate() {
+            // The paper: all ki > 0.
+            check_positive(&format!("k{}", i + 1), *k)?;
+        }
+        Ok(())
+    }
+}
+
+/// A profile exactly as written in TOML.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ProfileSpec {
+    pub name: String,
+    #[serde(default)]
+    pub description: Option<String>,
+    pub cells_series: u32,
+    #[serde(default = "one_u32")]
+    pub packs_parallel: u32,
+    /// Rated capacity of one pack.
+    pub capacity_mah: f64,
+    pub cell_v_min: f64,
+    pub cell_v_max: f64,
+    pub max_current_a: f64,
+    pub thresholds: Thresholds,
+    pub ocv: OcvSpec,
+    pub kb: KbSpec,
+    pub model: ModelSpec,
+}
+
+fn one_u32() -> u32 {
+    1
+}
+
+/// The OCV table as written: `[soc_pct, pack_volts]` knots.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct OcvSpec {
+    pub points: Vec<[f64; 2]>,
+}
+
+/// A validated profile, with its tables built.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Profile {
+    pub spec: ProfileSpec,
+    /// SOC [%] → rested pack voltage [V].
+    pub ocv: Table,
+    /// SOC [%] → kb, continuous.
+    pub kb: Table,
+}
+
+impl Profile {
+    /// Parses and validates a profile from TOML text.
+    pub fn from_toml(text: &str) -> Result<Self, ProfileError> {
+        let spec: ProfileSpec = crate::config::parse_toml(text).map_err(|(key, message)| {
+            ProfileError::Parse { key, message }
+        })?;
+        Self::from_spec(spec)
+    }
+
+    /// Validates a parsed profile and builds its tables.
+    pub fn from_spec(spec: ProfileSpec) -> Result<Self, ProfileError> {
+        if spec.name.trim().is_empty() {
+            return Err(FieldError::new("name", "must not be empty").into());
+        }
+        if spec.cells_series == 0 || spec.cells_series > 24 {
+            return Err(FieldError::new(
+                "cells_series",
+                format!("must be 1 to 24, got {}", spec.cells_series),
+            )
+            .into());
+        }
+        if spec.packs_parallel == 0 || spec.packs_parallel > 16 {
+            return Err(FieldError::new(
+                "packs_parallel",
+                format!("must be 1 to 16, got {}", spec.packs_parallel),
+            )
+            .into());
+        }
+        check_positive("capacity_mah", spec.capacity_mah)?;
+        check_range("cell_v_min", spec.cell_v_min, 2.0, 4.5)?;
+        check_range("cell_v_max", spec.cell_v_max, 2.0, 4.5)?;
+        if spec.cell_v_min >= spec.cell_v_max {
+            return Err(FieldError::new(
+                "cell_v_min",
+                format!(
+                    "must be below cell_v_max ({} >= {})",
+                    spec.cell_v_min, spec.cell_v_max
+                ),
+            )
+            .into());
+        }
+        check_positive("max_current_a", spec.max_current_a)?;
+        spec.thresholds.validate().map_err(|e| e.within("thresholds"))?;
+        spec.model.validate().map_err(|e| e.within("model"))?;
+
+        let ocv = Table::new(&spec.ocv.points, Monotonicity::Increasing)
+            .map_err(|e| FieldError::new("ocv.points", e.to_string()))?;
+        check_soc_span("ocv.points", &ocv)?;
+
+        let kb_points = match (&spec.kb.segments, &spec.kb.points) {
+            (Some(segments), None) => {
+                kb_points_from_segments(segments).map_err(|e| e.within("kb"))?
+            }
+            (None, Some(points)) => points.clone(),
+            _ => {
+                return Err(FieldError::new(
+                    "kb",
+                    "give exactly one of `segments` (Table 2 form) or `points`",
+                )
+                .into());
+            }
+        };
+        let kb = Table::new(&kb_points, Monotonicity::Decreasing)
+            .map_err(|e| FieldError::new("kb", e.to_string()))?;
+        check_soc_span("kb", &kb)?;
+        if let Some((soc, v)) = kb.points().find(|&(_, v)| !(0.5..=3.0).contains(&v)) {
+            return Err(FieldError::new(
+                "kb",
+                format!("kb = {v:.4} at {soc} % is outside the plausible 0.5 to 3.0"),
+            )
+            .into());
+        }
+        Ok(Self { spec, ocv, kb })
+    }
+
+    /// A built-in profile by name.
+    pub fn builtin(name: &str) -> Result<Self, ProfileError> {
+        let text = BUILTIN
+            .iter()
+            .find(|(n, _)| *n == name)
+            .map(|(_, text)| *text)
+            .ok_or_else(|| ProfileError::UnknownBuiltin {
+                name: name.to_string(),
+                known: BUILTIN
+                    .iter()
+                    .map(|(n, _)| *n)
+                    .collect::<Vec<_>>()
+                    .join(", "),
+            })?;
+        Self::from_toml(text)
+    }
+
+    /// Every built-in profile.
+    pub fn builtins() -> Vec<Self> {
+        BUILTIN
+            .iter()
+            .map(|(name, _)| Self::builtin(name).expect("built-in profiles are valid"))
+            .collect()
+    }
+
+    pub fn name(&self) -> &str {
+        &self.spec.name
+    }
+
+    /// Total capacity of the parallel packs, in ampere-hours.
+    pub fn capacity_ah(&self) -> f64 {
+        self.spec.capacity_mah / 1000.0 * f64::from(self.spec.packs_parallel)
+    }
+
+    /// Qc of eq. 17: the charge at 100 % SOC, in coulombs.
+    pub fn charge_capacity_c(&self) -> f64 {
+        3600.0 * self.capacity_ah()
+    }
+
+    /// kb at `soc_pct`, continuous and clamped to the table's range.
+    pub fn kb_at(&self, soc_pct: f64) -> f64 {
+        self.kb.eval(soc_pct)
+    }
+
+    pub fn cells(&self) -> u32 {
+        self.spec.cells_series
+    }
+}
+
+fn check_soc_span(key: &str, table: &Table) -> Result<(), FieldError> {
+    let (lo, hi) = table.x_range();
+    if lo != 0.0 || hi != 100.0 {
+        return Err(FieldError::new(
+            key,
+            format!("must span SOC 0 to 100 %, spans {lo} to {hi}"),
+        ));
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn builtins_load() {
+        let all = Profile::builtins();
+        assert_eq!(all.len(), 2);
+        let z = Profile::builtin("zippy-5000-4s").unwrap();
+        assert_eq!(z.charge_capacity_c(), 18_000.0);
+        let m = Profile::builtin("maxamps-11000-4s").unwrap();
+        assert_eq!(m.charge_capacity_c(), 39_600.0);
+    }
+
+    #[test]
+    fn kb_seams_are_averaged_table_2_lines() {
+        let m = Profile::builtin("maxamps-11000-4s").unwrap();
+        // 100 %: segment 4, -0.0069*100 + 1.69.
+        assert!((m.kb_at(100.0) - 1.0).abs() < 1e-12);
+        // 50 %: segment 2 gives 1.188, segment 3 gives 1.1867.
+        assert!((m.kb_at(50.0) - 1.18735).abs() < 1e-12);
+        // 10 %: segment 1 gives 1.2477, segment 2 gives 1.248.
+        assert!((m.kb_at(10.0) - 1.24785).abs() < 1e-12);
+        assert!((m.kb_at(0.0) - 1.5737).abs() < 1e-12);
+        let z = Profile::builtin("zippy-5000-4s").unwrap();
+        assert!((z.kb_at(90.0) - 1.073).abs() < 1e-12);
+        assert!((z.kb_at(0.0) - 2.138).abs() < 1e-12);
+    }
+
+    /// No step between neighbouring SOC values exceeds the local slope of
+    /// the paper's lines (plus the slope change the seam averaging implies),
+    /// where the raw Table 2 functions do jump at the seams.
+    #[test]
+    fn kb_is_bump_free() {
+        for profile in Profile::builtins() {
+            let segments = profile.spec.kb.segments.clone().unwrap();
+            let h = 0.01;
+            let mut soc = 0.0;
+            while soc + h <= 100.0 + 1e-9 {
+                let step = (profile.kb_at(soc + h) - profile.kb_at(soc)).abs();
+                let local = segments
+                    .iter()
+                    .filter(|s| soc + h >= s.soc_from - 1.0 && soc <= s.soc_to + 1.0)
+                    .map(|s| s.alpha.abs())
+                    .fold(0.0, f64::max);
+                assert!(
+                    step <= local * h * 1.02 + 1e-12,
+                    "{}: step {step} at {soc} % exceeds local slope {local}",
+                    profile.name()
+                );
+                soc += h;
+            }
+            // The raw paper functions jump where segments meet (seam at 50 %).
+            let raw_below = segments[1].alpha * 50.0 + segments[1].k;
+            let raw_above = segments[2].alpha * 51.0 + segments[2].k;
+            let raw_step_50 = (raw_below - raw_above).abs();
+            let ours = (profile.kb_at(50.0) - profile.kb_at(51.0)).abs();
+            assert!(ours <= segments[2].alpha.abs() * 1.02);
+            assert!(raw_step_50 > 0.0);
+        }
+    }
+
+    #[test]
+    fn rejects_broken_profiles() {
+        let good = BUILTIN[1].1;
+        let cases: &[(&str, &str, &str)] = &[
+            ("capacity_mah = 5000.0", "capacity_mah = -5000.0", "capacity_mah"),
+            ("cells_series = 4", "cells_series = 0", "cells_series"),
+            ("low_pct = 30.0", "low_pct = 12.0", "thresholds.critical_pct"),
+            ("[2, 13.0976]", "[2, 12.0]", "ocv.points"),
+            ("alpha = -0.0037", "alpha = 0.5", "kb"),
+            ("soc_from = 51.0", "soc_from = 55.0", "kb.segments[2].soc_from"),
+            ("k7 = 0.1562", "k7 = -0.1562", "model.k7"),
+            ("cell_v_min = 3.0", "cell_v_min = 4.3", "cell_v_min"),
+        ];
+        for (from, to, key) in cases {
+            assert!(good.contains(from), "fixture drifted: {from}");
+            let text = good.replacen(from, to, 1);
+            match Profile::from_toml(&text) {
+                Err(ProfileError::Invalid(e)) => assert_eq!(&e.key, key, "{e}"),
+                other => panic!("{to}: expected an invalid {key}, got {other:?}"),
+            }
+        }
+        let unknown = format!("{good}\nbogus = 1\n");
+        match Profile::from_toml(&unknown) {
+            Err(ProfileError::Parse { message, .. }) => assert!(message.contains("bogus")),
+            other => panic!("expected a parse error, got {other:?}"),
+        }
+        assert!(matches!(
+            Profile::builtin("nope"),
+            Err(ProfileError::UnknownBuiltin { .. })
+        ));
+    }
+}
