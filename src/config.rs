@@ -15,12 +15,19 @@ pub fn parse_toml<T: DeserializeOwned>(text: &str) -> Result<T, (String, String)
         })
         .unwrap_or_default()
     };
-    let de = toml::Deserializer::parse(text)
-        .map_err(|e| (String::new(), format!("{}{}", e.message(), position(e.span()))))?;
+    let de = toml::Deserializer::parse(text).map_err(|e| {
+        (
+            String::new(),
+            format!("{}{}", e.message(), position(e.span())),
+        )
+    })?;
     serde_path_to_error::deserialize(de).map_err(|e| {
         let key = e.path().to_string();
         let inner = e.into_inner();
         let key = if key == "." { String::new() } else { key };
-        (key, format!("{}{}", inner.message(), position(inner.span())))
+        (
+            key,
+            format!("{}{}", inner.message(), position(inner.span())),
+        )
     })
 }

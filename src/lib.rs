@@ -16,7 +16,9 @@
 //! - [`config`]: the TOML configuration and its validation.
 
 pub mod battery;
+pub mod bench;
+pub mod config;
 pub mod sample;
+pub mod sim;
 pub mod units;
 pub mod validate;
-pub mod config;

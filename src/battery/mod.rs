@@ -1,5 +1,6 @@
 //! Battery science: no I/O, no clock reads. Time is always passed in.
 
+pub mod estimator;
 pub mod model;
 pub mod profile;
 pub mod table;

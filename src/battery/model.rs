@@ -124,8 +124,8 @@ impl PackModel {
         let rs = k(7) * (-k(8) * x).exp() + k(9); // eq. 3
         let rts = k(10) * (-k(11) * x).exp() + k(12); // eq. 4
         let rtl = k(13) * (-k(14) * x).exp() + k(15); // eq. 5
-        let e0 = -k(16) * (-k(17) * x).exp() + k(18) + k(19) * x - k(20) * x * x
-            + k(21) * x * x * x; // eq. 6
+        let e0 =
+            -k(16) * (-k(17) * x).exp() + k(18) + k(19) * x - k(20) * x * x + k(21) * x * x * x; // eq. 6
         Elements {
             e0: (e0 + self.ocv_raise_v + self.ocv_offset_per_cell_v) * self.cells,
             rs: rs * self.r_factor,
@@ -242,8 +242,16 @@ mod tests {
     fn relaxation_follows_the_two_time_constants() {
         let (_, m) = zippy();
         let el = m.elements(0.8);
-        assert!((el.tau_short() - 0.04669 * 703.6).abs() < 1.0, "{}", el.tau_short());
-        assert!((el.tau_long() - 0.04984 * 4475.0).abs() < 5.0, "{}", el.tau_long());
+        assert!(
+            (el.tau_short() - 0.04669 * 703.6).abs() < 1.0,
+            "{}",
+            el.tau_short()
+        );
+        assert!(
+            (el.tau_long() - 0.04984 * 4475.0).abs() < 5.0,
+            "{}",
+            el.tau_long()
+        );
         // Load until steady, then rest for one short time constant: the
         // short pair has relaxed to 1/e, the long one much less.
         let mut s = PackState::rested(0.8);

@@ -273,9 +273,8 @@ pub struct Profile {
 impl Profile {
     /// Parses and validates a profile from TOML text.
     pub fn from_toml(text: &str) -> Result<Self, ProfileError> {
-        let spec: ProfileSpec = crate::config::parse_toml(text).map_err(|(key, message)| {
-            ProfileError::Parse { key, message }
-        })?;
+        let spec: ProfileSpec = crate::config::parse_toml(text)
+            .map_err(|(key, message)| ProfileError::Parse { key, message })?;
         Self::from_spec(spec)
     }
 
@@ -312,7 +311,9 @@ impl Profile {
             .into());
         }
         check_positive("max_current_a", spec.max_current_a)?;
-        spec.thresholds.validate().map_err(|e| e.within("thresholds"))?;
+        spec.thresholds
+            .validate()
+            .map_err(|e| e.within("thresholds"))?;
         spec.model.validate().map_err(|e| e.within("model"))?;
 
         let ocv = Table::new(&spec.ocv.points, Monotonicity::Increasing)
@@ -471,12 +472,24 @@ mod tests {
     fn rejects_broken_profiles() {
         let good = BUILTIN[1].1;
         let cases: &[(&str, &str, &str)] = &[
-            ("capacity_mah = 5000.0", "capacity_mah = -5000.0", "capacity_mah"),
+            (
+                "capacity_mah = 5000.0",
+                "capacity_mah = -5000.0",
+                "capacity_mah",
+            ),
             ("cells_series = 4", "cells_series = 0", "cells_series"),
-            ("low_pct = 30.0", "low_pct = 12.0", "thresholds.critical_pct"),
+            (
+                "low_pct = 30.0",
+                "low_pct = 12.0",
+                "thresholds.critical_pct",
+            ),
             ("[2, 13.0976]", "[2, 12.0]", "ocv.points"),
             ("alpha = -0.0037", "alpha = 0.5", "kb"),
-            ("soc_from = 51.0", "soc_from = 55.0", "kb.segments[2].soc_from"),
+            (
+                "soc_from = 51.0",
+                "soc_from = 55.0",
+                "kb.segments[2].soc_from",
+            ),
             ("k7 = 0.1562", "k7 = -0.1562", "model.k7"),
             ("cell_v_min = 3.0", "cell_v_min = 4.3", "cell_v_min"),
         ];

@@ -162,10 +162,18 @@ impl Table {
             (self.ys[n - 1], self.ys[0])
         };
         if y <= lo_y {
-            return if self.increasing { self.xs[0] } else { self.xs[n - 1] };
+            return if self.increasing {
+                self.xs[0]
+            } else {
+                self.xs[n - 1]
+            };
         }
         if y >= hi_y {
-            return if self.increasing { self.xs[n - 1] } else { self.xs[0] };
+            return if self.increasing {
+                self.xs[n - 1]
+            } else {
+                self.xs[0]
+            };
         }
         for i in 0..n - 1 {
             let (y0, y1) = (self.ys[i], self.ys[i + 1]);
@@ -251,8 +259,11 @@ mod tests {
         for soc in [0.5, 3.0, 10.0, 33.3, 77.7, 99.9] {
             assert!((t.invert(t.eval(soc)) - soc).abs() < 1e-9, "soc {soc}");
         }
-        let kb = Table::new(&[[0.0, 2.0], [50.0, 1.2], [100.0, 1.0]], Monotonicity::Decreasing)
-            .unwrap();
+        let kb = Table::new(
+            &[[0.0, 2.0], [50.0, 1.2], [100.0, 1.0]],
+            Monotonicity::Decreasing,
+        )
+        .unwrap();
         assert!((kb.invert(kb.eval(70.0)) - 70.0).abs() < 1e-9);
         assert_eq!(kb.invert(3.0), 0.0);
         assert_eq!(kb.invert(0.5), 100.0);
@@ -277,7 +288,10 @@ mod tests {
             Err(TableError::XNotIncreasing { index: 1, .. })
         ));
         assert!(matches!(
-            Table::new(&[[0.0, 1.0], [5.0, 3.0], [9.0, 2.0]], Monotonicity::Increasing),
+            Table::new(
+                &[[0.0, 1.0], [5.0, 3.0], [9.0, 2.0]],
+                Monotonicity::Increasing
+            ),
             Err(TableError::NotMonotone { index: 2, .. })
         ));
         assert!(matches!(

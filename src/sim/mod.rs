@@ -1,0 +1,4 @@
+//! The simulated world. So far: the sensors through which socpilot sees a
+//! simulated pack.
+
+pub mod sensors;
