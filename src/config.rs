@@ -31,3 +31,238 @@ pub fn parse_toml<T: DeserializeOwned>(text: &str) -> Result<T, (String, String)
         )
     })
 }
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use crate::battery::estimator::EstimatorConfig;
+use crate::battery::profile::{Profile, ProfileError, Thresholds};
+use crate::validate::{FieldError, check_range};
+
+/// The whole configuration file.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Config {
+    #[serde(default)]
+    pub battery: BatteryConfig,
+    #[serde(default)]
+    pub estimator: EstimatorConfig,
+    #[serde(default)]
+    pub safety: SafetyConfig,
+}
+
+/// Which pack profile to use, and per-installation overrides of it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct BatteryConfig {
+    /// Name of a built-in profile (`socpilot profiles` lists them).
+    pub profile: String,
+    /// A profile TOML file; takes the place of `profile`. A relative path
+    /// is relative to the config file.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub profile_file: Option<PathBuf>,
+    /// Packs wired in parallel, overriding the profile's count.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub packs_parallel: Option<u32>,
+    /// Charge-state thresholds overriding the profile's.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub thresholds: Option<Thresholds>,
+}
+
+impl Default for BatteryConfig {
+    fn default() -> Self {
+        Self {
+            profile: "zippy-5000-4s".to_string(),
+            profile_file: None,
+            packs_parallel: None,
+            thresholds: None,
+        }
+    }
+}
+
+/// Conditions under which thrust may be commanded, beyond the autopilot's
+/// own state.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SafetyConfig {
+    /// Sensor data older than this are stale: thrust commands stop.
+    pub stale_after_ms: u64,
+}
+
+impl Default for SafetyConfig {
+    fn default() -> Self {
+        Self {
+            stale_after_ms: 100,
+        }
+    }
+}
+
+impl SafetyConfig {
+    fn validate(&self) -> Result<(), FieldError> {
+        check_range("stale_after_ms", self.stale_after_ms as f64, 5.0, 10_000.0)
+    }
+}
+
+/// Why a configuration file was refused. Every variant names the file and,
+/// where it can, the key.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("cannot read {path}: {source}")]
+    Read {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{path}: {}{message}", key_prefix(key))]
+    Parse {
+        path: PathBuf,
+        key: String,
+        message: String,
+    },
+    #[error("{path}: {error}")]
+    Invalid { path: PathBuf, error: FieldError },
+    #[error("{path}: battery.profile_file {profile_path}: {source}")]
+    ProfileFile {
+        path: PathBuf,
+        profile_path: PathBuf,
+        source: Box<ConfigError>,
+    },
+}
+
+fn key_prefix(key: &str) -> String {
+    if key.is_empty() {
+        String::new()
+    } else {
+        format!("{key}: ")
+    }
+}
+
+impl ConfigError {
+    /// The dotted key path at fault, when one is known.
+    pub fn key(&self) -> Option<&str> {
+        match self {
+            Self::Parse { key, .. } if !key.is_empty() => Some(key),
+            Self::Invalid { error, .. } => Some(&error.key),
+            Self::ProfileFile { source, .. } => source.key(),
+            _ => None,
+        }
+    }
+}
+
+/// A configuration with its pack profile resolved and validated.
+#[derive(Debug, Clone)]
+pub struct Settings {
+    pub config: Config,
+    pub profile: Profile,
+}
+
+impl Config {
+    /// Checks every section; the error's key is the full dotted path.
+    pub fn validate(&self) -> Result<(), FieldError> {
+        self.estimator.validate().map_err(|e| e.within("estimator"))?;
+        self.safety.validate().map_err(|e| e.within("safety"))?;
+        if let Some(n) = self.battery.packs_parallel
+            && !(1..=16).contains(&n)
+        {
+            return Err(FieldError::new(
+                "battery.packs_parallel",
+                format!("must be 1 to 16, got {n}"),
+            ));
+        }
+        if let Some(th) = &self.battery.thresholds {
+            th.validate().map_err(|e| e.within("battery.thresholds"))?;
+        }
+        Ok(())
+    }
+
+    /// Parses and validates configuration text; `base_dir` resolves a
+    /// relative `battery.profile_file`.
+    pub fn from_toml(text: &str, path: &Path) -> Result<Settings, ConfigError> {
+        let config: Config = parse_toml(text).map_err(|(key, message)| ConfigError::Parse {
+            path: path.to_path_buf(),
+            key,
+            message,
+        })?;
+        config.validate().map_err(|error| ConfigError::Invalid {
+            path: path.to_path_buf(),
+            error,
+        })?;
+        let profile = config.resolve_profile(path)?;
+        Ok(Settings { config, profile })
+    }
+
+    /// Reads, parses and validates a configuration file.
+    pub fn load(path: &Path) -> Result<Settings, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Self::from_toml(&text, path)
+    }
+
+    /// The built-in defaults, as `socpilot` runs without a config file.
+    pub fn defaults() -> Settings {
+        let config = Config::default();
+        let profile = config
+            .resolve_profile(Path::new("<defaults>"))
+            .expect("the default profile is a valid built-in");
+        Settings { config, profile }
+    }
+
+    fn resolve_profile(&self, path: &Path) -> Result<Profile, ConfigError> {
+        let mut profile = match &self.battery.profile_file {
+            Some(file) => {
+                let file = match path.parent() {
+                    Some(dir) if file.is_relative() => dir.join(file),
+                    _ => file.clone(),
+                };
+                load_profile_file(&file).map_err(|source| ConfigError::ProfileFile {
+                    path: path.to_path_buf(),
+                    profile_path: file.clone(),
+                    source: Box::new(source),
+                })?
+            }
+            None => Profile::builtin(&self.battery.profile).map_err(|e| ConfigError::Invalid {
+                path: path.to_path_buf(),
+                error: FieldError::new("battery.profile", e.to_string()),
+            })?,
+        };
+        if self.battery.packs_parallel.is_some() || self.battery.thresholds.is_some() {
+            let mut spec = profile.spec.clone();
+            if let Some(n) = self.battery.packs_parallel {
+                spec.packs_parallel = n;
+            }
+            if let Some(th) = self.battery.thresholds {
+                spec.thresholds = th;
+            }
+            profile = Profile::from_spec(spec).map_err(|e| ConfigError::Invalid {
+                path: path.to_path_buf(),
+                error: FieldError::new("battery", e.to_string()),
+            })?;
+        }
+        Ok(profile)
+    }
+}
+
+/// Reads a pack profile TOML file, with errors that name the file and key.
+pub fn load_profile_file(path: &Path) -> Result<Profile, ConfigError> {
+    let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    Profile::from_toml(&text).map_err(|e| match e {
+        ProfileError::Parse { key, message } => ConfigError::Parse {
+            path: path.to_path_buf(),
+            key,
+            message,
+        },
+        ProfileError::Invalid(error) => ConfigError::Invalid {
+            path: path.to_path_buf(),
+            error,
+        },
+        other @ ProfileError::UnknownBuiltin { .. } => ConfigError::Invalid {
+            path: path.to_path_buf(),
+            error: FieldError::new("", other.to_string()),
+        },
+    })
+}

@@ -22,3 +22,4 @@ pub mod sample;
 pub mod sim;
 pub mod units;
 pub mod validate;
+pub mod cli;
