@@ -16,6 +16,7 @@
 //! - [`config`]: the TOML configuration and its validation.
 
 pub mod battery;
+pub mod control;
 pub mod sample;
 pub mod units;
 pub mod validate;

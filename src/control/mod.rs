@@ -1,0 +1,31 @@
+//! Pure control: the battery gain kb(SOC), the eq. 15 altitude loop and the
+//! thrust command for each output mode (PAPER-NOTES.md sections 4–6).
+//!
+//! Like `battery`, nothing here does I/O, reads a clock or spawns tasks: time
+//! arrives as `dt_s` seconds (and, for rate-limited parameter writes, a
+//! monotonic `now_ms`), so every behaviour is deterministic and testable with
+//! tables of numbers.
+//!
+//! The data path the pipeline drives each tick:
+//!
+//! ```text
+//! kb_raw(SOC) ─▶ KbCompensator ─▶ kb ─┬─▶ AltitudeController (setpoint mode) ─▶ u ─┐
+//!                                     └──────────────── (feedforward, rc) ─────────┴▶ ThrustOutput ─▶ Command
+//! ```
+//!
+//! Every stage is defensive on its own, because a thrust command must stay
+//! within its configured bounds even if an upstream stage misbehaves:
+//! non-finite inputs hold the last output, non-finite or non-positive `dt_s`
+//! means "no time passed", and no input makes any of them panic.
+
+pub mod altitude;
+pub mod compensator;
+mod limit;
+pub mod output;
+
+pub use altitude::{AltitudeConfig, AltitudeController};
+pub use compensator::{CompensationConfig, KbApplication, KbCompensator};
+pub use output::{
+    Command, FeedforwardConfig, OutputRequest, PwmMap, RcConfig, ThrustConfig, ThrustMode,
+    ThrustOutput,
+};
