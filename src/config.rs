@@ -38,6 +38,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::battery::estimator::EstimatorConfig;
 use crate::battery::profile::{Profile, ProfileError, Thresholds};
+use crate::control::{AltitudeConfig, CompensationConfig, ThrustConfig};
 use crate::validate::{FieldError, check_range};
 
 /// The whole configuration file.
@@ -48,6 +49,12 @@ pub struct Config {
     pub battery: BatteryConfig,
     #[serde(default)]
     pub estimator: EstimatorConfig,
+    #[serde(default)]
+    pub compensation: CompensationConfig,
+    #[serde(default)]
+    pub altitude: AltitudeConfig,
+    #[serde(default)]
+    pub thrust: ThrustConfig,
     #[serde(default)]
     pub safety: SafetyConfig,
 }
@@ -159,7 +166,14 @@ pub struct Settings {
 impl Config {
     /// Checks every section; the error's key is the full dotted path.
     pub fn validate(&self) -> Result<(), FieldError> {
-        self.estimator.validate().map_err(|e| e.within("estimator"))?;
+        self.estimator
+            .validate()
+            .map_err(|e| e.within("estimator"))?;
+        self.compensation
+            .validate()
+            .map_err(|e| e.within("compensation"))?;
+        self.altitude.validate().map_err(|e| e.within("altitude"))?;
+        self.thrust.validate().map_err(|e| e.within("thrust"))?;
         self.safety.validate().map_err(|e| e.within("safety"))?;
         if let Some(n) = self.battery.packs_parallel
             && !(1..=16).contains(&n)

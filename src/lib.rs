@@ -17,9 +17,11 @@
 
 pub mod battery;
 pub mod bench;
+pub mod cli;
 pub mod config;
+pub mod control;
+pub mod pipeline;
 pub mod sample;
 pub mod sim;
 pub mod units;
 pub mod validate;
-pub mod cli;

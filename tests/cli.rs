@@ -22,20 +22,36 @@ fn shipped_config() -> String {
 fn config_check_accepts_the_shipped_config() {
     let out = socpilot(&["config", "check", &shipped_config()]);
     let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(out.status.success(), "{stdout}{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{stdout}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     assert_eq!(stdout.lines().count(), 1, "one-line summary: {stdout}");
-    assert!(stdout.contains("ok") && stdout.contains("zippy-5000-4s"), "{stdout}");
+    assert!(
+        stdout.contains("ok") && stdout.contains("zippy-5000-4s"),
+        "{stdout}"
+    );
 }
 
 #[test]
 fn config_check_names_the_bad_key_and_exits_78() {
     let dir = tempfile::tempdir().unwrap();
     let cases = [
-        ("[compensation]\nkb_min = 1.5\nkb_max = 1.2\n", "compensation.kb_min"),
-        ("[estimator]\nrest_time_s = \"long\"\n", "estimator.rest_time_s"),
+        (
+            "[compensation]\nkb_min = 1.5\nkb_max = 1.2\n",
+            "compensation.kb_min",
+        ),
+        (
+            "[estimator]\nrest_time_s = \"long\"\n",
+            "estimator.rest_time_s",
+        ),
         ("[battery]\nprofil = \"zippy-5000-4s\"\n", "profil"),
         ("[battery]\nprofile = \"nope-1000-1s\"\n", "battery.profile"),
-        ("[battery.thresholds]\nlow_pct = 10.0\ncritical_pct = 20.0\nemergency_pct = 5.0\n", "battery.thresholds.critical_pct"),
+        (
+            "[battery.thresholds]\nlow_pct = 10.0\ncritical_pct = 20.0\nemergency_pct = 5.0\n",
+            "battery.thresholds.critical_pct",
+        ),
         ("[thrust]\nmode = \"warp\"\n", "thrust.mode"),
         ("this is not toml", "line 1"),
     ];
@@ -83,12 +99,26 @@ fn profiles_file_shows_a_user_profile_or_names_its_error() {
     std::fs::write(&path, &good).unwrap();
     let out = socpilot(&["profiles", "--file", path.to_str().unwrap()]);
     let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    assert!(stdout.starts_with("my-pack") && stdout.contains(" 2P"), "{stdout}");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        stdout.starts_with("my-pack") && stdout.contains(" 2P"),
+        "{stdout}"
+    );
 
-    std::fs::write(&path, good.replace("capacity_mah = 5000.0", "capacity_mah = -1.0")).unwrap();
+    std::fs::write(
+        &path,
+        good.replace("capacity_mah = 5000.0", "capacity_mah = -1.0"),
+    )
+    .unwrap();
     let out = socpilot(&["profiles", "--file", path.to_str().unwrap()]);
     assert_eq!(out.status.code(), Some(78));
     let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(stderr.contains("capacity_mah") && stderr.contains("my.toml"), "{stderr}");
+    assert!(
+        stderr.contains("capacity_mah") && stderr.contains("my.toml"),
+        "{stderr}"
+    );
 }

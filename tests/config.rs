@@ -1,0 +1,139 @@
+//! The shipped configuration and a set of broken ones, through the library.
+
+use std::path::Path;
+
+use socpilot::config::{Config, ConfigError};
+
+fn shipped() -> std::path::PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("config/socpilot.toml")
+}
+
+#[test]
+fn shipped_config_is_valid_and_documents_the_defaults() {
+    let settings = Config::load(&shipped()).expect("shipped config is valid");
+    assert_eq!(
+        settings.config,
+        Config::default(),
+        "config/socpilot.toml must show the built-in defaults"
+    );
+    assert_eq!(settings.profile.name(), "zippy-5000-4s");
+}
+
+#[test]
+fn every_section_of_the_defaults_is_in_the_shipped_file() {
+    let text = std::fs::read_to_string(shipped()).unwrap();
+    let defaults = toml::to_string(&Config::default()).unwrap();
+    for line in defaults.lines().filter(|l| l.starts_with('[')) {
+        assert!(text.contains(line), "config/socpilot.toml lacks {line}");
+    }
+}
+
+fn key_of(text: &str) -> String {
+    match Config::from_toml(text, Path::new("test.toml")) {
+        Ok(_) => panic!("accepted:\n{text}"),
+        Err(e) => {
+            assert!(e.to_string().starts_with("test.toml"), "{e}");
+            e.key().unwrap_or("").to_string()
+        }
+    }
+}
+
+#[test]
+fn broken_configs_name_their_key() {
+    let cases = [
+        ("[battery]\nprofile = 5\n", "battery.profile"),
+        ("[battery]\ncolour = \"red\"\n", "battery.colour"),
+        ("[nonsense]\n", "nonsense"),
+        ("[battery]\nprofile = \"no-such-pack\"\n", "battery.profile"),
+        ("[battery]\npacks_parallel = 0\n", "battery.packs_parallel"),
+        (
+            "[battery.thresholds]\nlow_pct = 30.0\ncritical_pct = 10.0\nemergency_pct = 15.0\n",
+            "battery.thresholds.emergency_pct",
+        ),
+        ("[estimator]\nrest_time_s = -1.0\n", "estimator.rest_time_s"),
+        (
+            "[estimator]\nvoltage_noise_v = 0.0\n",
+            "estimator.voltage_noise_v",
+        ),
+        (
+            "[estimator]\nrest_current_a = \"low\"\n",
+            "estimator.rest_current_a",
+        ),
+        (
+            "[compensation]\nkb_min = 1.4\nkb_max = 1.2\n",
+            "compensation.kb_min",
+        ),
+        (
+            "[compensation]\napply_to = \"everything\"\n",
+            "compensation.apply_to",
+        ),
+        (
+            "[compensation]\nslew_per_s = 0.0\n",
+            "compensation.slew_per_s",
+        ),
+        ("[altitude]\nkp = -1.0\n", "altitude.kp"),
+        (
+            "[altitude]\noutput_min = 0.9\noutput_max = 0.1\n",
+            "altitude.output_min",
+        ),
+        ("[thrust]\nmode = \"turbo\"\n", "thrust.mode"),
+        ("[thrust]\nrate_hz = 0.0\n", "thrust.rate_hz"),
+        ("[thrust.rc]\nchannel = 0\n", "thrust.rc.channel"),
+        (
+            "[thrust.pwm]\nmin_ms = 1.9\nmax_ms = 1.1\n",
+            "thrust.pwm.min_ms",
+        ),
+        ("[safety]\nstale_after_ms = 0\n", "safety.stale_after_ms"),
+    ];
+    for (text, key) in cases {
+        assert_eq!(key_of(text), key, "for:\n{text}");
+    }
+}
+
+#[test]
+fn syntax_errors_give_line_and_column() {
+    let e = Config::from_toml("[battery]\nprofile = \n", Path::new("test.toml")).unwrap_err();
+    assert!(matches!(e, ConfigError::Parse { .. }));
+    assert!(e.to_string().contains("line 2"), "{e}");
+}
+
+#[test]
+fn profile_file_is_resolved_relative_to_the_config_and_checked() {
+    let dir = tempfile::tempdir().unwrap();
+    let profile = std::fs::read_to_string(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("config/batteries/maxamps-11000-4s.toml"),
+    )
+    .unwrap();
+    std::fs::create_dir(dir.path().join("batteries")).unwrap();
+    std::fs::write(dir.path().join("batteries/mine.toml"), &profile).unwrap();
+    let cfg = dir.path().join("socpilot.toml");
+    std::fs::write(
+        &cfg,
+        "[battery]\nprofile_file = \"batteries/mine.toml\"\npacks_parallel = 2\n",
+    )
+    .unwrap();
+    let s = Config::load(&cfg).unwrap();
+    assert_eq!(s.profile.name(), "maxamps-11000-4s");
+    assert_eq!(s.profile.charge_capacity_c(), 79_200.0);
+
+    // A broken profile file: the error names both files and the key.
+    std::fs::write(
+        dir.path().join("batteries/mine.toml"),
+        profile.replace("[10, 15.0867]", "[10, 12.0]"),
+    )
+    .unwrap();
+    let e = Config::load(&cfg).unwrap_err();
+    let msg = e.to_string();
+    assert!(
+        msg.contains("socpilot.toml") && msg.contains("mine.toml"),
+        "{msg}"
+    );
+    assert_eq!(e.key(), Some("ocv.points"), "{msg}");
+
+    std::fs::remove_file(dir.path().join("batteries/mine.toml")).unwrap();
+    let msg = Config::load(&cfg).unwrap_err().to_string();
+    assert!(
+        msg.contains("mine.toml") && msg.contains("cannot read"),
+        "{msg}"
+    );
+}
