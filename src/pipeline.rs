@@ -292,3 +292,181 @@ impl Pipeline {
         self.engagement = Engagement::Released(reason);
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::Config;
+    use crate::control::PwmMap;
+    use crate::sample::InvalidReason;
+    use crate::units::{Amps, Volts};
+
+    fn settings(mode: ThrustMode) -> Settings {
+        let mut s = Config::defaults();
+        s.config.thrust.mode = mode;
+        s
+    }
+
+    fn inputs(t: f64) -> TickInputs {
+        TickInputs {
+            now: Seconds(t),
+            preconditions: Preconditions::ALL,
+            altitude: Some(AltitudeInput {
+                setpoint_m: 10.0,
+                altitude_m: 10.0,
+            }),
+            current_output: None,
+        }
+    }
+
+    /// A rested pack at `volts`, sampled and ticked at 50 Hz for `seconds`.
+    fn run(p: &mut Pipeline, from: f64, seconds: f64, volts: f64) -> Vec<TickOutput> {
+        let mut out = Vec::new();
+        let mut t = from;
+        while t < from + seconds {
+            p.on_sample(&Sample::new(Seconds(t), Volts(volts), Amps(0.0)));
+            out.push(p.tick(&inputs(t)));
+            t += 0.02;
+        }
+        out
+    }
+
+    #[test]
+    fn off_mode_never_commands() {
+        let mut p = Pipeline::new(&settings(ThrustMode::Off));
+        for o in run(&mut p, 0.0, 10.0, 15.6) {
+            assert_eq!(o.command, None);
+            assert_eq!(o.engagement, Engagement::Released(ReleaseReason::ModeOff));
+        }
+    }
+
+    #[test]
+    fn kb_follows_soc_slew_limited_once_soc_is_known() {
+        let s = settings(ThrustMode::Rc);
+        let mut p = Pipeline::new(&s);
+        // A rested pack at 50 %: kb(50 %) = 1.21425 for the Zippy.
+        let ocv = s.profile.ocv.eval(50.0);
+        let out = run(&mut p, 0.0, 30.0, ocv);
+        let before_rest: Vec<_> = out.iter().filter(|o| o.estimate.t.0 < 2.9).collect();
+        assert!(before_rest.iter().all(|o| o.kb_raw.is_none() && o.kb == 1.0));
+        let last = out.last().unwrap();
+        assert!((last.kb_raw.unwrap() - 1.21425).abs() < 0.01, "{:?}", last.kb_raw);
+        for w in out.windows(2) {
+            assert!((w[1].kb - w[0].kb).abs() <= 0.05 * 0.02 + 1e-12);
+        }
+        // 27 s of 0.05/s slew from 1.0 reaches the 1.214 target.
+        assert!((last.kb - last.kb_raw.unwrap()).abs() < 1e-9, "{}", last.kb);
+    }
+
+    #[test]
+    fn rc_commands_stay_within_pwm_limits() {
+        let s = settings(ThrustMode::Rc);
+        let mut p = Pipeline::new(&s);
+        let out = run(&mut p, 0.0, 30.0, s.profile.ocv.eval(20.0));
+        let map = PwmMap::default();
+        let mut seen = 0;
+        for o in &out {
+            if let Some(Command::RcThrottle { channel, pwm_us }) = o.command {
+                seen += 1;
+                assert_eq!(channel, 3);
+                assert!((1100..=1900).contains(&pwm_us));
+            }
+        }
+        assert_eq!(seen, out.len(), "every engaged tick streams a command");
+        let Some(Command::RcThrottle { pwm_us, .. }) = out.last().unwrap().command else {
+            panic!()
+        };
+        let expected = map.pwm_ms(1000.0 * out.last().unwrap().kb) * 1000.0;
+        assert!((f64::from(pwm_us) - expected).abs() <= 1.0);
+    }
+
+    #[test]
+    fn every_failed_precondition_releases_at_once() {
+        let s = settings(ThrustMode::Rc);
+        let mut p = Pipeline::new(&s);
+        run(&mut p, 0.0, 5.0, 15.6);
+        assert_eq!(p.engagement(), Engagement::Engaged);
+        let t = 5.0;
+        let checks: [(fn(&mut TickInputs), ReleaseReason); 3] = [
+            (|i| i.preconditions.autopilot_alive = false, ReleaseReason::AutopilotLost),
+            (|i| i.preconditions.armed = false, ReleaseReason::Disarmed),
+            (|i| i.preconditions.mode_ok = false, ReleaseReason::WrongMode),
+        ];
+        for (k, (spoil, reason)) in checks.into_iter().enumerate() {
+            let now = t + k as f64 * 0.04;
+            p.on_sample(&Sample::new(Seconds(now), Volts(15.6), Amps(0.0)));
+            let mut i = inputs(now);
+            spoil(&mut i);
+            let o = p.tick(&i);
+            assert_eq!(o.engagement, Engagement::Released(reason));
+            assert!(o.changed);
+            assert_eq!(o.command, None);
+            // And it re-engages when the condition clears.
+            let o = p.tick(&inputs(now + 0.02));
+            assert_eq!(o.engagement, Engagement::Engaged);
+            assert!(o.command.is_some());
+        }
+    }
+
+    #[test]
+    fn stale_or_invalid_data_release_the_output() {
+        let s = settings(ThrustMode::Rc);
+        let mut p = Pipeline::new(&s);
+        run(&mut p, 0.0, 5.0, 15.6);
+        // No sample for longer than stale_after_ms (100 ms).
+        let o = p.tick(&inputs(5.05));
+        assert_eq!(o.engagement, Engagement::Engaged);
+        let o = p.tick(&inputs(5.10));
+        assert_eq!(o.engagement, Engagement::Released(ReleaseReason::SensorStale));
+        assert_eq!(o.command, None);
+        // An invalid sample releases too, and is not used by the estimator.
+        let soc = p.estimate().soc;
+        let mut bad = Sample::new(Seconds(5.12), Volts(3.0), Amps(0.0));
+        bad.validity = Err(InvalidReason::StuckCode);
+        p.on_sample(&bad);
+        assert_eq!(p.estimate().soc, soc);
+        let o = p.tick(&inputs(5.12));
+        assert_eq!(o.engagement, Engagement::Released(ReleaseReason::SensorInvalid));
+        // Fresh data: engaged again.
+        p.on_sample(&Sample::new(Seconds(5.14), Volts(15.6), Amps(0.0)));
+        assert_eq!(p.tick(&inputs(5.14)).engagement, Engagement::Engaged);
+    }
+
+    #[test]
+    fn setpoint_needs_altitude_and_starts_from_the_autopilot_value() {
+        let s = settings(ThrustMode::Setpoint);
+        let mut p = Pipeline::new(&s);
+        p.on_sample(&Sample::new(Seconds(0.0), Volts(16.8), Amps(0.0)));
+        let mut i = inputs(0.0);
+        i.altitude = None;
+        assert_eq!(
+            p.tick(&i).engagement,
+            Engagement::Released(ReleaseReason::NoAltitude)
+        );
+        let mut i = inputs(0.02);
+        i.current_output = Some(0.42);
+        p.on_sample(&Sample::new(Seconds(0.02), Volts(16.8), Amps(0.0)));
+        let o = p.tick(&i);
+        assert_eq!(o.engagement, Engagement::Engaged);
+        let Some(Command::AttitudeThrust { thrust }) = o.command else {
+            panic!("{:?}", o.command)
+        };
+        // Bumpless: the first command is the autopilot's own thrust.
+        assert!((f64::from(thrust) - 0.42).abs() < 1e-6, "{thrust}");
+    }
+
+    #[test]
+    fn feedforward_waits_for_the_current_parameter() {
+        let s = settings(ThrustMode::Feedforward);
+        let mut p = Pipeline::new(&s);
+        p.on_sample(&Sample::new(Seconds(0.0), Volts(15.6), Amps(0.0)));
+        assert_eq!(
+            p.tick(&inputs(0.0)).engagement,
+            Engagement::Released(ReleaseReason::NoStartingValue)
+        );
+        let mut i = inputs(0.02);
+        i.current_output = Some(0.5);
+        p.on_sample(&Sample::new(Seconds(0.02), Volts(15.6), Amps(0.0)));
+        assert_eq!(p.tick(&i).engagement, Engagement::Engaged);
+    }
+}
