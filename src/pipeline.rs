@@ -387,7 +387,8 @@ mod tests {
         run(&mut p, 0.0, 5.0, 15.6);
         assert_eq!(p.engagement(), Engagement::Engaged);
         let t = 5.0;
-        let checks: [(fn(&mut TickInputs), ReleaseReason); 3] = [
+        type Spoil = fn(&mut TickInputs);
+        let checks: [(Spoil, ReleaseReason); 3] = [
             (|i| i.preconditions.autopilot_alive = false, ReleaseReason::AutopilotLost),
             (|i| i.preconditions.armed = false, ReleaseReason::Disarmed),
             (|i| i.preconditions.mode_ok = false, ReleaseReason::WrongMode),

@@ -165,7 +165,7 @@ impl PackState {
     /// parameters frozen over the step (exponential discretisation), so any
     /// step size is stable.
     pub fn step(&mut self, model: &PackModel, amps: f64, dt_s: f64) {
-        if !(dt_s > 0.0) || !amps.is_finite() {
+        if dt_s.is_nan() || dt_s <= 0.0 || !amps.is_finite() {
             return;
         }
         let el = model.elements(self.soc);
