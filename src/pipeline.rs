@@ -348,9 +348,17 @@ mod tests {
         let ocv = s.profile.ocv.eval(50.0);
         let out = run(&mut p, 0.0, 30.0, ocv);
         let before_rest: Vec<_> = out.iter().filter(|o| o.estimate.t.0 < 2.9).collect();
-        assert!(before_rest.iter().all(|o| o.kb_raw.is_none() && o.kb == 1.0));
+        assert!(
+            before_rest
+                .iter()
+                .all(|o| o.kb_raw.is_none() && o.kb == 1.0)
+        );
         let last = out.last().unwrap();
-        assert!((last.kb_raw.unwrap() - 1.21425).abs() < 0.01, "{:?}", last.kb_raw);
+        assert!(
+            (last.kb_raw.unwrap() - 1.21425).abs() < 0.01,
+            "{:?}",
+            last.kb_raw
+        );
         for w in out.windows(2) {
             assert!((w[1].kb - w[0].kb).abs() <= 0.05 * 0.02 + 1e-12);
         }
@@ -389,9 +397,15 @@ mod tests {
         let t = 5.0;
         type Spoil = fn(&mut TickInputs);
         let checks: [(Spoil, ReleaseReason); 3] = [
-            (|i| i.preconditions.autopilot_alive = false, ReleaseReason::AutopilotLost),
+            (
+                |i| i.preconditions.autopilot_alive = false,
+                ReleaseReason::AutopilotLost,
+            ),
             (|i| i.preconditions.armed = false, ReleaseReason::Disarmed),
-            (|i| i.preconditions.mode_ok = false, ReleaseReason::WrongMode),
+            (
+                |i| i.preconditions.mode_ok = false,
+                ReleaseReason::WrongMode,
+            ),
         ];
         for (k, (spoil, reason)) in checks.into_iter().enumerate() {
             let now = t + k as f64 * 0.04;
@@ -418,7 +432,10 @@ mod tests {
         let o = p.tick(&inputs(5.05));
         assert_eq!(o.engagement, Engagement::Engaged);
         let o = p.tick(&inputs(5.10));
-        assert_eq!(o.engagement, Engagement::Released(ReleaseReason::SensorStale));
+        assert_eq!(
+            o.engagement,
+            Engagement::Released(ReleaseReason::SensorStale)
+        );
         assert_eq!(o.command, None);
         // An invalid sample releases too, and is not used by the estimator.
         let soc = p.estimate().soc;
@@ -427,7 +444,10 @@ mod tests {
         p.on_sample(&bad);
         assert_eq!(p.estimate().soc, soc);
         let o = p.tick(&inputs(5.12));
-        assert_eq!(o.engagement, Engagement::Released(ReleaseReason::SensorInvalid));
+        assert_eq!(
+            o.engagement,
+            Engagement::Released(ReleaseReason::SensorInvalid)
+        );
         // Fresh data: engaged again.
         p.on_sample(&Sample::new(Seconds(5.14), Volts(15.6), Amps(0.0)));
         assert_eq!(p.tick(&inputs(5.14)).engagement, Engagement::Engaged);

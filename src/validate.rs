@@ -56,3 +56,16 @@ pub fn check_positive(key: &str, value: f64) -> Result<(), FieldError> {
     }
     Ok(())
 }
+
+/// Rejects `low` unless it is strictly below `high`; the error is reported
+/// on `low_key`.
+pub fn check_below(low_key: &str, low: f64, high_key: &str, high: f64) -> Result<(), FieldError> {
+    if low < high {
+        Ok(())
+    } else {
+        Err(FieldError::new(
+            low_key,
+            format!("{low_key} ({low}) must be below {high_key} ({high})"),
+        ))
+    }
+}

@@ -6,7 +6,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::battery::table::{Monotonicity, Table};
-use crate::validate::{FieldError, check_positive, check_range};
+use crate::validate::{FieldError, check_below, check_positive, check_range};
 
 /// The profiles compiled into the binary, by name.
 pub const BUILTIN: &[(&str, &str)] = &[
@@ -51,25 +51,13 @@ impl Thresholds {
         check_range("low_pct", self.low_pct, 0.0, 100.0)?;
         check_range("critical_pct", self.critical_pct, 0.0, 100.0)?;
         check_range("emergency_pct", self.emergency_pct, 0.0, 100.0)?;
-        if self.critical_pct >= self.low_pct {
-            return Err(FieldError::new(
-                "critical_pct",
-                format!(
-                    "must be below low_pct ({} >= {})",
-                    self.critical_pct, self.low_pct
-                ),
-            ));
-        }
-        if self.emergency_pct >= self.critical_pct {
-            return Err(FieldError::new(
-                "emergency_pct",
-                format!(
-                    "must be below critical_pct ({} >= {})",
-                    self.emergency_pct, self.critical_pct
-                ),
-            ));
-        }
-        Ok(())
+        check_below("critical_pct", self.critical_pct, "low_pct", self.low_pct)?;
+        check_below(
+            "emergency_pct",
+            self.emergency_pct,
+            "critical_pct",
+            self.critical_pct,
+        )
     }
 }
 
@@ -300,16 +288,7 @@ impl Profile {
         check_positive("capacity_mah", spec.capacity_mah)?;
         check_range("cell_v_min", spec.cell_v_min, 2.0, 4.5)?;
         check_range("cell_v_max", spec.cell_v_max, 2.0, 4.5)?;
-        if spec.cell_v_min >= spec.cell_v_max {
-            return Err(FieldError::new(
-                "cell_v_min",
-                format!(
-                    "must be below cell_v_max ({} >= {})",
-                    spec.cell_v_min, spec.cell_v_max
-                ),
-            )
-            .into());
-        }
+        check_below("cell_v_min", spec.cell_v_min, "cell_v_max", spec.cell_v_max)?;
         check_positive("max_current_a", spec.max_current_a)?;
         spec.thresholds
             .validate()

@@ -18,7 +18,7 @@ use serde::{Deserialize, Serialize};
 
 use super::compensator::KbApplication;
 use super::limit::{bound, elapsed};
-use crate::validate::{FieldError, check_positive, check_range};
+use crate::validate::{FieldError, check_below, check_positive, check_range};
 
 /// `[altitude]`: gains and limits of the eq. 15 loop. All outputs are thrust
 /// fractions (0 = motors idle, 1 = full throttle).
@@ -72,15 +72,7 @@ impl AltitudeConfig {
         check_positive("derivative_filter_hz", self.derivative_filter_hz)?;
         check_range("output_min", self.output_min, 0.0, 1.0)?;
         check_range("output_max", self.output_max, 0.0, 1.0)?;
-        if self.output_min >= self.output_max {
-            return Err(FieldError::new(
-                "output_min",
-                format!(
-                    "output_min ({}) must be below output_max ({})",
-                    self.output_min, self.output_max
-                ),
-            ));
-        }
+        check_below("output_min", self.output_min, "output_max", self.output_max)?;
         Ok(())
     }
 }

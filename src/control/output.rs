@@ -14,7 +14,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::limit::{bound, elapsed, slew, to_f32_within};
-use crate::validate::{FieldError, check_positive, check_range};
+use crate::validate::{FieldError, check_below, check_positive, check_range};
 
 /// Shortest pulse any PWM configuration may allow, in ms. Servo-style pulses
 /// are nominally 1–2 ms; outside 0.8–2.2 ms autopilots and ESCs reject or
@@ -103,15 +103,7 @@ impl PwmMap {
         check_range("k_ms", self.k_ms, f64::MIN, f64::MAX)?;
         check_range("min_ms", self.min_ms, PWM_FLOOR_MS, PWM_CEILING_MS)?;
         check_range("max_ms", self.max_ms, PWM_FLOOR_MS, PWM_CEILING_MS)?;
-        if self.min_ms >= self.max_ms {
-            return Err(FieldError::new(
-                "min_ms",
-                format!(
-                    "min_ms ({}) must be below max_ms ({})",
-                    self.min_ms, self.max_ms
-                ),
-            ));
-        }
+        check_below("min_ms", self.min_ms, "max_ms", self.max_ms)?;
         Ok(())
     }
 }
@@ -186,12 +178,7 @@ impl FeedforwardConfig {
         }
         check_range("min", self.min, 0.0, 1.0)?;
         check_range("max", self.max, 0.0, 1.0)?;
-        if self.min >= self.max {
-            return Err(FieldError::new(
-                "min",
-                format!("min ({}) must be below max ({})", self.min, self.max),
-            ));
-        }
+        check_below("min", self.min, "max", self.max)?;
         check_range("base", self.base, self.min, self.max)?;
         check_range("dead_band", self.dead_band, 0.0, self.max - self.min)?;
         check_positive("max_step", self.max_step)?;
@@ -300,12 +287,7 @@ impl ThrustConfig {
         check_range("rate_hz", self.rate_hz, 2.0, 100.0)?;
         check_range("min", self.min, 0.0, 1.0)?;
         check_range("max", self.max, 0.0, 1.0)?;
-        if self.min >= self.max {
-            return Err(FieldError::new(
-                "min",
-                format!("min ({}) must be below max ({})", self.min, self.max),
-            ));
-        }
+        check_below("min", self.min, "max", self.max)?;
         check_positive("slew_per_s", self.slew_per_s)?;
         self.feedforward
             .validate()
