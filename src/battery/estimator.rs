@@ -1,8 +1,28 @@
 //! State-of-charge estimation: rest detection and an OCV start, coulomb
 //! counting (PAPER-NOTES.md eqs. 16–17), and an extended Kalman filter on the
-//! two-RC model (eqs. 8–11) that also tracks a current-sensor bias and a
-//! resistance scale, so neither a biased sensor nor a pack that is not quite
-//! its profile makes SOC drift.
+//! two-RC model (eqs. 8–11).
+//!
+//! The filter's state is augmented with the error sources that make plain
+//! coulomb counting or a plain voltage lookup drift, each with a prior taken
+//! from what is physically plausible for a hobby pack and a hall sensor:
+//!
+//! - the current sensor's offset and gain error (measured = (1 + k)·true +
+//!   offset). A hall sensor's zero and its sensitivity are both off by a few
+//!   percent; a gain error acts only while current flows, so an additive bias
+//!   alone cannot describe a load that stops and starts;
+//! - a resistance scale (ageing, temperature, a pack that is not quite its
+//!   profile);
+//! - an OCV offset: the rested voltage of a real pack differs from the
+//!   profile's table by a few millivolts per cell. Left out, that offset is
+//!   read as SOC (20 mV is 2 pp where the curve is flat); as a state, it is
+//!   told apart from SOC by the curvature of the OCV curve along the counted
+//!   charge. SOC is bounded, so an update that would push it past 100 %
+//!   is projected onto the correlated states: a full pack reading high tells
+//!   its offset.
+//!
+//! The filter reads the profile's OCV knots through a monotone cubic rather
+//! than chords (see `SmoothOcv`): thousands of samples turn a chord's few
+//! millivolts into a confident, wrong gain.
 //!
 //! Pure: samples carry their own monotonic timestamps; nothing here reads a
 //! clock.
@@ -15,7 +35,7 @@ use crate::battery::profile::{Profile, Thresholds};
 use crate::battery::table::Table;
 use crate::sample::Sample;
 use crate::units::{Amps, Percent, Seconds, Volts};
-use crate::validate::{FieldError, check_positive, check_range};
+use crate::validate::{FieldError, check_range};
 
 /// Estimator tuning. The defaults suit a 4S pack read through a 10-bit ADC.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -23,18 +43,34 @@ use crate::validate::{FieldError, check_positive, check_range};
 pub struct EstimatorConfig {
     /// Below this current the pack counts as resting.
     pub rest_current_a: f64,
-    /// How long the pack must rest before its voltage is taken as OCV.
+    /// How long the pack must rest before its voltage is taken as OCV: the
+    /// status stays Unknown this long after a resting boot, and a loaded
+    /// boot is Uncertain until the pack has rested this long.
     pub rest_time_s: f64,
-    /// Standard deviation of a voltage sample against the model (ADC noise,
-    /// quantisation and model error together).
+    /// Standard deviation of one voltage sample against the model. The
+    /// white part (ADC noise and quantisation after oversampling, about
+    /// 7 mV on the 10-bit chain) is the smaller one; the default is wider
+    /// because what is left of the model error (RC time constants, the OCV
+    /// curve between knots) is correlated over minutes, and a filter told
+    /// the voltage is better than that reads it as SOC. Innovation-based
+    /// adaptation would learn the white part and make this worse.
     pub voltage_noise_v: f64,
     /// How far a real pack's rested voltage may be from the profile's OCV
-    /// table, per cell (one standard deviation).
+    /// table, per cell (one standard deviation): the prior of the OCV-offset
+    /// state.
     pub ocv_uncertainty_v_per_cell: f64,
-    /// Initial standard deviation of the current-sensor bias.
-    pub current_bias_std_a: f64,
-    /// Random-walk rate of the current-sensor bias, A/√s.
-    pub current_bias_walk_a: f64,
+    /// Random-walk rate of the OCV offset, volts per cell per √s.
+    pub ocv_offset_walk_v_per_cell: f64,
+    /// Initial standard deviation of the current-sensor offset (the reading
+    /// at zero current), amps.
+    pub current_offset_std_a: f64,
+    /// Random-walk rate of the current-sensor offset, A/√s.
+    pub current_offset_walk_a: f64,
+    /// Initial standard deviation of the current-sensor gain error (0.05 =
+    /// the sensor reads 5 % high or low).
+    pub current_gain_std: f64,
+    /// Random-walk rate of the current-sensor gain error, 1/√s.
+    pub current_gain_walk: f64,
     /// Initial standard deviation of the resistance scale (1 = profile).
     pub resistance_scale_std: f64,
     /// Random-walk rate of the resistance scale, 1/√s.
@@ -47,8 +83,9 @@ pub struct EstimatorConfig {
     pub uncertain_std_pct: f64,
     /// Time constant of the average current behind time_remaining.
     pub average_current_tau_s: f64,
-    /// Innovations beyond this many standard deviations are rejected as
-    /// spikes.
+    /// Innovations beyond this many standard deviations are flagged as
+    /// spikes, and their weight is cut so that no single sample can move the
+    /// state by more than a gate's worth.
     pub innovation_gate_sigma: f64,
     /// SOC margin a charge state must be exceeded by before it improves
     /// again (no flapping at a threshold).
@@ -63,10 +100,13 @@ impl Default for EstimatorConfig {
         Self {
             rest_current_a: 1.0,
             rest_time_s: 3.0,
-            voltage_noise_v: 0.02,
+            voltage_noise_v: 0.05,
             ocv_uncertainty_v_per_cell: 0.005,
-            current_bias_std_a: 0.5,
-            current_bias_walk_a: 2e-4,
+            ocv_offset_walk_v_per_cell: 1e-6,
+            current_offset_std_a: 0.5,
+            current_offset_walk_a: 2e-4,
+            current_gain_std: 0.05,
+            current_gain_walk: 1e-5,
             resistance_scale_std: 0.3,
             resistance_scale_walk: 1e-3,
             rc_voltage_walk_v: 2e-4,
@@ -84,14 +124,29 @@ impl EstimatorConfig {
     pub fn validate(&self) -> Result<(), FieldError> {
         check_range("rest_current_a", self.rest_current_a, 0.0, 50.0)?;
         check_range("rest_time_s", self.rest_time_s, 0.0, 3600.0)?;
-        check_positive("voltage_noise_v", self.voltage_noise_v)?;
-        check_positive(
+        check_range("voltage_noise_v", self.voltage_noise_v, 1e-4, 1.0)?;
+        check_range(
             "ocv_uncertainty_v_per_cell",
             self.ocv_uncertainty_v_per_cell,
+            1e-4,
+            0.2,
         )?;
-        check_positive("current_bias_std_a", self.current_bias_std_a)?;
-        check_range("current_bias_walk_a", self.current_bias_walk_a, 0.0, 1.0)?;
-        check_positive("resistance_scale_std", self.resistance_scale_std)?;
+        check_range(
+            "ocv_offset_walk_v_per_cell",
+            self.ocv_offset_walk_v_per_cell,
+            0.0,
+            0.01,
+        )?;
+        check_range("current_offset_std_a", self.current_offset_std_a, 1e-3, 5.0)?;
+        check_range(
+            "current_offset_walk_a",
+            self.current_offset_walk_a,
+            0.0,
+            1.0,
+        )?;
+        check_range("current_gain_std", self.current_gain_std, 1e-4, 0.3)?;
+        check_range("current_gain_walk", self.current_gain_walk, 0.0, 0.01)?;
+        check_range("resistance_scale_std", self.resistance_scale_std, 1e-3, 1.0)?;
         check_range(
             "resistance_scale_walk",
             self.resistance_scale_walk,
@@ -101,7 +156,12 @@ impl EstimatorConfig {
         check_range("rc_voltage_walk_v", self.rc_voltage_walk_v, 0.0, 1.0)?;
         check_range("soc_walk_pct", self.soc_walk_pct, 0.0, 1.0)?;
         check_range("uncertain_std_pct", self.uncertain_std_pct, 0.1, 100.0)?;
-        check_positive("average_current_tau_s", self.average_current_tau_s)?;
+        check_range(
+            "average_current_tau_s",
+            self.average_current_tau_s,
+            0.1,
+            3600.0,
+        )?;
         check_range(
             "innovation_gate_sigma",
             self.innovation_gate_sigma,
@@ -123,7 +183,6 @@ impl EstimatorConfig {
         Ok(())
     }
 }
-
 /// How much the SOC figure can be trusted.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]
@@ -172,14 +231,17 @@ pub struct Estimate {
     pub soc: Percent,
     /// One standard deviation of `soc`.
     pub soc_std: Percent,
-    /// Charge drawn since start, from the bias-corrected current.
+    /// Charge drawn since start, from the current corrected for the
+    /// estimated sensor offset and gain error.
     pub consumed_mah: f64,
     pub energy_wh: f64,
-    /// Open-circuit voltage at the estimated SOC.
+    /// Open-circuit voltage at the estimated SOC, including the estimated
+    /// offset of this pack from the profile's table.
     pub ocv: Volts,
     /// Steady-state internal resistance (Rs + Rts + Rtl, scaled).
     pub r_internal_ohm: f64,
-    /// Estimated current-sensor bias (measured minus true).
+    /// Estimated current-sensor error at the present reading (measured
+    /// minus true): the offset plus the gain error times the current.
     pub current_bias: Amps,
     /// Last usable measurement.
     pub volts: Volts,
@@ -193,25 +255,46 @@ pub struct Estimate {
 const SOC: usize = 0;
 const V_SHORT: usize = 1;
 const V_LONG: usize = 2;
-const BIAS: usize = 3;
-const R_SCALE: usize = 4;
-type Vec5 = SVector<f64, 5>;
-type Mat5 = SMatrix<f64, 5, 5>;
+const I_OFFSET: usize = 3;
+const I_GAIN: usize = 4;
+const R_SCALE: usize = 5;
+const OCV_OFFSET: usize = 6;
+const N: usize = 7;
+type VecN = SVector<f64, N>;
+type MatN = SMatrix<f64, N, N>;
+type RowN = SMatrix<f64, 1, N>;
+
+/// Physical bounds the state is clamped to (a state outside them is not a
+/// pack: it is the filter running away).
+const MAX_RC_V: f64 = 5.0;
+const MAX_I_OFFSET_A: f64 = 10.0;
+const MAX_I_GAIN: f64 = 0.5;
+const R_SCALE_RANGE: (f64, f64) = (0.3, 3.0);
+const MAX_OCV_OFFSET_V_PER_CELL: f64 = 0.2;
+
+/// SOC standard deviation (fraction) the filter starts from before the
+/// first voltage is weighed: wide, so the first update (linearised at the
+/// voltage's own SOC, innovation zero) sets it.
+const START_SOC_STD_AT_REST: f64 = 0.3;
+/// Under load the first SOC rests on the profile's resistance: wider still
+/// in effect, since the resistance scale is uncertain too.
+const START_SOC_STD_LOADED: f64 = 0.15;
 
 /// The SOC estimator for one pack.
 #[derive(Debug, Clone)]
 pub struct Estimator {
     cfg: EstimatorConfig,
     model: PackModel,
-    ocv: Table,
+    ocv: SmoothOcv,
     thresholds: Thresholds,
     cells: f64,
     cell_v_min: f64,
     max_current_a: f64,
     qc: f64,
-    /// [soc fraction, v_short, v_long, bias A, resistance scale].
-    x: Vec5,
-    p: Mat5,
+    /// [soc fraction, v_short V, v_long V, current offset A, current gain
+    /// error, resistance scale, OCV offset V (pack)].
+    x: VecN,
+    p: MatN,
     initialised: bool,
     rested_start: bool,
     rest_since: Option<f64>,
@@ -228,19 +311,17 @@ pub struct Estimator {
 impl Estimator {
     pub fn new(profile: &Profile, cfg: &EstimatorConfig) -> Self {
         let model = PackModel::new(profile, Mismatch::NONE);
-        let mut x = Vec5::zeros();
-        x[R_SCALE] = 1.0;
-        Self {
+        let mut est = Self {
             cfg: cfg.clone(),
             qc: model.charge_capacity_c(),
             model,
-            ocv: profile.ocv.clone(),
+            ocv: SmoothOcv::new(&profile.ocv),
             thresholds: profile.spec.thresholds,
             cells: f64::from(profile.cells()),
             cell_v_min: profile.spec.cell_v_min,
             max_current_a: profile.spec.max_current_a,
-            x,
-            p: Mat5::zeros(),
+            x: VecN::zeros(),
+            p: MatN::zeros(),
             initialised: false,
             rested_start: false,
             rest_since: None,
@@ -267,7 +348,9 @@ impl Estimator {
                 charge_state: ChargeState::Unknown,
                 faults: Faults::empty(),
             },
-        }
+        };
+        est.reset_state(0.0, 0.5);
+        est
     }
 
     /// The latest estimate.
@@ -299,8 +382,11 @@ impl Estimator {
 
         if !self.initialised {
             self.initialise(v, i, rested);
-        } else if !self.rested_start && rested {
-            self.restart_from_ocv(v);
+        } else if rested {
+            // The filter's RC states carry the relaxation, so the first rest
+            // after a loaded start needs no reset: from here on the SOC
+            // rests on a rested voltage.
+            self.rested_start = true;
         }
 
         if let Some((t0, _, i0)) = self.last {
@@ -308,12 +394,16 @@ impl Estimator {
             if dt > 0.0 {
                 // Trapezoid current over the interval: exact for a ramp.
                 let i_mean = 0.5 * (i0 + i);
+                let ic = self.true_current(i_mean);
                 self.predict(i_mean, dt);
-                let ic = i_mean - self.x[BIAS];
-                self.consumed_c += ic * dt;
-                self.energy_j += ic * dt * v;
                 let a = 1.0 - (-dt / self.cfg.average_current_tau_s).exp();
-                self.avg_current += a * (ic - self.avg_current);
+                let (consumed, energy) = (self.consumed_c + ic * dt, self.energy_j + ic * dt * v);
+                let avg = self.avg_current + a * (ic - self.avg_current);
+                if consumed.is_finite() && energy.is_finite() && avg.is_finite() {
+                    self.consumed_c = consumed;
+                    self.energy_j = energy;
+                    self.avg_current = avg;
+                }
             }
         }
         if !self.correct(v, i) {
@@ -336,9 +426,37 @@ impl Estimator {
         &self.estimate
     }
 
-    /// First usable sample: read SOC from the voltage. At rest that is the
-    /// OCV; under load the sag is added back with the profile's resistance
-    /// and the start is marked uncertain.
+    /// The true current for a measured one, by the estimated sensor error:
+    /// measured = (1 + gain)·true + offset.
+    fn true_current(&self, measured: f64) -> f64 {
+        (measured - self.x[I_OFFSET]) / (1.0 + self.x[I_GAIN])
+    }
+
+    /// Sets the state to `soc` with the priors of every other state, the
+    /// RC pairs discharged.
+    fn reset_state(&mut self, soc: f64, soc_std: f64) {
+        self.x = VecN::zeros();
+        self.x[SOC] = soc;
+        self.x[R_SCALE] = 1.0;
+        let ocv_std = self.cfg.ocv_uncertainty_v_per_cell * self.cells;
+        self.p = MatN::from_diagonal(&VecN::from_column_slice(&[
+            soc_std * soc_std,
+            1e-4,
+            1e-4,
+            self.cfg.current_offset_std_a.powi(2),
+            self.cfg.current_gain_std.powi(2),
+            self.cfg.resistance_scale_std.powi(2),
+            ocv_std * ocv_std,
+        ]));
+    }
+
+    /// First usable sample: a first SOC from the voltage, where the
+    /// linearised update that follows (on this same sample) sees no
+    /// innovation, and a wide spread that the update narrows to what the
+    /// voltage really tells, given the OCV-offset and resistance priors. At
+    /// rest the voltage is OCV; under load the sag is added back with the
+    /// profile's resistance, the RC pairs start at their steady state, and
+    /// the start is marked uncertain.
     fn initialise(&mut self, v: f64, i: f64, rested: bool) {
         let at_rest = i.abs() < self.cfg.rest_current_a;
         let mut soc = self.ocv.invert(v) / 100.0;
@@ -347,157 +465,174 @@ impl Estimator {
                 soc = self.ocv.invert(v + i * self.model.elements(soc).r_total()) / 100.0;
             }
         }
-        self.x = Vec5::from_column_slice(&[soc, 0.0, 0.0, 0.0, 1.0]);
-        let soc_std = if at_rest { self.ocv_soc_std(soc) } else { 0.15 };
-        self.p = Mat5::from_diagonal(&Vec5::from_column_slice(&[
-            soc_std * soc_std,
-            1e-4,
-            1e-4,
-            self.cfg.current_bias_std_a.powi(2),
-            self.cfg.resistance_scale_std.powi(2),
-        ]));
+        let soc_std = if at_rest {
+            START_SOC_STD_AT_REST
+        } else {
+            START_SOC_STD_LOADED
+        };
+        self.reset_state(soc, soc_std);
         if !at_rest {
-            // Under load the RC pairs are charged; start them at their
-            // steady state with a wide spread.
             let el = self.model.elements(soc);
             self.x[V_SHORT] = i * el.rts;
             self.x[V_LONG] = i * el.rtl;
             self.p[(V_SHORT, V_SHORT)] = (0.5 * i * el.rts).powi(2) + 1e-4;
             self.p[(V_LONG, V_LONG)] = (0.5 * i * el.rtl).powi(2) + 1e-4;
         }
+        self.sanitise();
         self.initialised = true;
         self.rested_start = rested;
     }
 
-    /// The pack has now rested: take its voltage as OCV and restart SOC
-    /// from it, keeping what was learnt about bias and resistance.
-    fn restart_from_ocv(&mut self, v: f64) {
-        let soc = self.ocv.invert(v) / 100.0;
-        let std = self.ocv_soc_std(soc);
-        if std * std < self.p[(SOC, SOC)] {
-            self.x[SOC] = soc;
-            self.x[V_SHORT] = 0.0;
-            self.x[V_LONG] = 0.0;
-            for k in 0..5 {
-                self.p[(SOC, k)] = 0.0;
-                self.p[(k, SOC)] = 0.0;
-                self.p[(V_SHORT, k)] = 0.0;
-                self.p[(k, V_SHORT)] = 0.0;
-                self.p[(V_LONG, k)] = 0.0;
-                self.p[(k, V_LONG)] = 0.0;
-            }
-            self.p[(SOC, SOC)] = std * std;
-            self.p[(V_SHORT, V_SHORT)] = 1e-6;
-            self.p[(V_LONG, V_LONG)] = 1e-6;
-        }
-        self.rested_start = true;
-    }
-
-    /// SOC standard deviation (fraction) of an OCV reading at `soc`.
-    fn ocv_soc_std(&self, soc: f64) -> f64 {
-        let volt_std =
-            (self.cfg.ocv_uncertainty_v_per_cell * self.cells).hypot(self.cfg.voltage_noise_v);
-        let slope_per_fraction = self.ocv.slope(soc * 100.0) * 100.0;
-        if slope_per_fraction > 1e-6 {
-            (volt_std / slope_per_fraction).clamp(0.002, 0.3)
-        } else {
-            0.3
-        }
-    }
-
-    /// Time update over `dt` with the mean measured current `i`.
+    /// Time update over `dt` with the mean measured current `i` (eqs. 8–10,
+    /// RC pairs discretised exactly for a current held over the step).
     fn predict(&mut self, i: f64, dt: f64) {
         let x = self.x;
         let el = self.model.elements(x[SOC]);
         let a1 = (-dt / el.tau_short()).exp();
         let a2 = (-dt / el.tau_long()).exp();
         let r = x[R_SCALE];
-        let ic = i - x[BIAS];
+        let g = 1.0 + x[I_GAIN];
+        let ic = (i - x[I_OFFSET]) / g;
+        // d(true current)/d(offset) and d(true current)/d(gain error).
+        let dic_do = -1.0 / g;
+        let dic_dg = -ic / g;
         self.x[SOC] = x[SOC] - ic * dt / self.qc;
         self.x[V_SHORT] = a1 * x[V_SHORT] + (1.0 - a1) * r * el.rts * ic;
         self.x[V_LONG] = a2 * x[V_LONG] + (1.0 - a2) * r * el.rtl * ic;
 
-        let mut f = Mat5::identity();
-        f[(SOC, BIAS)] = dt / self.qc;
-        f[(V_SHORT, V_SHORT)] = a1;
-        f[(V_SHORT, BIAS)] = -(1.0 - a1) * r * el.rts;
-        f[(V_SHORT, R_SCALE)] = (1.0 - a1) * el.rts * ic;
-        f[(V_LONG, V_LONG)] = a2;
-        f[(V_LONG, BIAS)] = -(1.0 - a2) * r * el.rtl;
-        f[(V_LONG, R_SCALE)] = (1.0 - a2) * el.rtl * ic;
-        let q = Vec5::from_column_slice(&[
+        let mut f = MatN::identity();
+        f[(SOC, I_OFFSET)] = -dt / self.qc * dic_do;
+        f[(SOC, I_GAIN)] = -dt / self.qc * dic_dg;
+        for (k, rk, ak) in [(V_SHORT, el.rts, a1), (V_LONG, el.rtl, a2)] {
+            f[(k, k)] = ak;
+            f[(k, I_OFFSET)] = (1.0 - ak) * r * rk * dic_do;
+            f[(k, I_GAIN)] = (1.0 - ak) * r * rk * dic_dg;
+            f[(k, R_SCALE)] = (1.0 - ak) * rk * ic;
+        }
+        let q = VecN::from_column_slice(&[
             (self.cfg.soc_walk_pct / 100.0).powi(2),
             self.cfg.rc_voltage_walk_v.powi(2),
             self.cfg.rc_voltage_walk_v.powi(2),
-            self.cfg.current_bias_walk_a.powi(2),
+            self.cfg.current_offset_walk_a.powi(2),
+            self.cfg.current_gain_walk.powi(2),
             self.cfg.resistance_scale_walk.powi(2),
+            (self.cfg.ocv_offset_walk_v_per_cell * self.cells).powi(2),
         ]) * dt;
-        self.p = f * self.p * f.transpose() + Mat5::from_diagonal(&q);
+        self.p = f * self.p * f.transpose() + MatN::from_diagonal(&q);
         self.sanitise();
     }
 
-    /// Measurement update with terminal voltage `v` at current `i`
-    /// (eq. 11). Returns false when the sample was rejected as a spike.
+    /// Measurement update with terminal voltage `v` at measured current `i`
+    /// (eq. 11, plus the OCV offset). Returns false when the innovation was
+    /// beyond the gate: such a sample is flagged and weighed as if its noise
+    /// put it exactly on the gate, so a spike moves the state little (the
+    /// further out, the less) but a filter that has really lost track is
+    /// never locked out of its measurements.
     fn correct(&mut self, v: f64, i: f64) -> bool {
         let x = self.x;
         let el = self.model.elements(x[SOC]);
-        let ic = i - x[BIAS];
+        let g = 1.0 + x[I_GAIN];
+        let ic = (i - x[I_OFFSET]) / g;
         let r = x[R_SCALE];
         let soc_pct = x[SOC] * 100.0;
-        let predicted = self.ocv.eval(soc_pct) - x[V_SHORT] - x[V_LONG] - r * el.rs * ic;
-        let h = SMatrix::<f64, 1, 5>::from_row_slice(&[
-            self.ocv.slope(soc_pct) * 100.0,
-            -1.0,
-            -1.0,
-            r * el.rs,
-            -el.rs * ic,
-        ]);
-        let noise = self.cfg.voltage_noise_v.powi(2);
-        let s = (h * self.p * h.transpose())[(0, 0)] + noise;
+        let predicted =
+            self.ocv.eval(soc_pct) + x[OCV_OFFSET] - x[V_SHORT] - x[V_LONG] - r * el.rs * ic;
+        let mut h = RowN::zeros();
+        h[SOC] = self.ocv.slope(soc_pct) * 100.0;
+        h[V_SHORT] = -1.0;
+        h[V_LONG] = -1.0;
+        h[I_OFFSET] = r * el.rs / g;
+        h[I_GAIN] = r * el.rs * ic / g;
+        h[R_SCALE] = -el.rs * ic;
+        h[OCV_OFFSET] = 1.0;
+        let hph = (h * self.p * h.transpose())[(0, 0)];
+        let mut noise = self.cfg.voltage_noise_v.powi(2);
         let innovation = v - predicted;
-        if !(s > 0.0) || innovation.abs() > self.cfg.innovation_gate_sigma * s.sqrt() {
-            return false;
+        let gate = self.cfg.innovation_gate_sigma;
+        let within = innovation * innovation <= gate * gate * (hph + noise);
+        if !within {
+            noise = innovation * innovation / (gate * gate) - hph;
+        }
+        let s = hph + noise;
+        if !s.is_finite() || s <= 0.0 {
+            return within;
         }
         let k = self.p * h.transpose() / s;
         self.x += k * innovation;
-        let ikh = Mat5::identity() - k * h;
+        let ikh = MatN::identity() - k * h;
         self.p = ikh * self.p * ikh.transpose() + k * k.transpose() * noise;
+        self.project_soc();
         self.sanitise();
-        true
+        within
     }
 
-    /// Keeps the state physical and the covariance symmetric and finite
-    /// whatever the input did.
+    /// After a measurement update, SOC outside [0, 1] is projected back
+    /// along the covariance (estimate projection): what the update wanted to
+    /// put into an impossible SOC goes to the states correlated with it,
+    /// chiefly the OCV offset. A rested pack reading above the table's 100 %
+    /// is full, and the excess is its offset. Only the mean moves: the bound
+    /// is an inequality, so it does not make SOC certain. (A prediction that
+    /// counts the pack past empty is simply clamped: that is charge, not a
+    /// voltage to explain.)
+    fn project_soc(&mut self) {
+        let soc = self.x[SOC];
+        let bound = soc.clamp(0.0, 1.0);
+        let var = self.p[(SOC, SOC)];
+        if soc != bound && var > 0.0 {
+            let shift = self.p.column(SOC) * ((soc - bound) / var);
+            if shift.iter().all(|v| v.is_finite()) {
+                self.x -= shift;
+            }
+        }
+    }
+
+    /// Keeps the state physical and the covariance symmetric, positive and
+    /// finite whatever the input did.
     fn sanitise(&mut self) {
         let finite = self.x.iter().all(|v| v.is_finite()) && self.p.iter().all(|v| v.is_finite());
         if !finite {
             // Fall back to the last published SOC with a wide spread.
             let soc = self.estimate.soc.0 / 100.0;
-            self.x = Vec5::from_column_slice(&[soc, 0.0, 0.0, 0.0, 1.0]);
-            self.p = Mat5::from_diagonal(&Vec5::from_column_slice(&[
-                0.01,
-                1e-4,
-                1e-4,
-                self.cfg.current_bias_std_a.powi(2),
-                self.cfg.resistance_scale_std.powi(2),
-            ]));
+            self.reset_state(soc.clamp(0.0, 1.0), 0.1);
             return;
         }
+        let ocv_max = MAX_OCV_OFFSET_V_PER_CELL * self.cells;
         self.x[SOC] = self.x[SOC].clamp(0.0, 1.0);
-        self.x[BIAS] = self.x[BIAS].clamp(-5.0, 5.0);
-        self.x[R_SCALE] = self.x[R_SCALE].clamp(0.3, 3.0);
-        self.x[V_SHORT] = self.x[V_SHORT].clamp(-5.0, 5.0);
-        self.x[V_LONG] = self.x[V_LONG].clamp(-5.0, 5.0);
+        self.x[V_SHORT] = self.x[V_SHORT].clamp(-MAX_RC_V, MAX_RC_V);
+        self.x[V_LONG] = self.x[V_LONG].clamp(-MAX_RC_V, MAX_RC_V);
+        self.x[I_OFFSET] = self.x[I_OFFSET].clamp(-MAX_I_OFFSET_A, MAX_I_OFFSET_A);
+        self.x[I_GAIN] = self.x[I_GAIN].clamp(-MAX_I_GAIN, MAX_I_GAIN);
+        self.x[R_SCALE] = self.x[R_SCALE].clamp(R_SCALE_RANGE.0, R_SCALE_RANGE.1);
+        self.x[OCV_OFFSET] = self.x[OCV_OFFSET].clamp(-ocv_max, ocv_max);
         self.p = 0.5 * (self.p + self.p.transpose());
-        for k in 0..5 {
-            self.p[(k, k)] = self.p[(k, k)].max(1e-12);
+        // Variances are capped at the square of each state's range (more
+        // spread than that says nothing more) by scaling the row and column
+        // together, which keeps P positive semi-definite.
+        let caps = [
+            1.0,
+            MAX_RC_V,
+            MAX_RC_V,
+            MAX_I_OFFSET_A,
+            MAX_I_GAIN,
+            R_SCALE_RANGE.1,
+            ocv_max,
+        ];
+        for (k, cap) in caps.iter().enumerate() {
+            let var = self.p[(k, k)];
+            if var > cap * cap {
+                let scale = cap / var.sqrt();
+                for j in 0..N {
+                    self.p[(k, j)] *= scale;
+                    self.p[(j, k)] *= scale;
+                }
+            }
+            self.p[(k, k)] = self.p[(k, k)].max(1e-14);
         }
-        self.p[(SOC, SOC)] = self.p[(SOC, SOC)].min(1.0);
     }
 
     fn publish(&mut self, sample: &Sample, faults: Faults) {
         let soc_pct = (self.x[SOC] * 100.0).clamp(0.0, 100.0);
-        let soc_std_pct = (self.p[(SOC, SOC)].sqrt() * 100.0).min(100.0);
+        let soc_std_pct = (self.p[(SOC, SOC)].max(0.0).sqrt() * 100.0).min(100.0);
         let status = if !self.initialised {
             SocStatus::Unknown
         } else if !self.rested_start && !self.load_seen {
@@ -521,6 +656,13 @@ impl Estimator {
         let el = self.model.elements(self.x[SOC]);
         let time_remaining_s =
             (self.avg_current > 0.1).then(|| self.x[SOC] * self.qc / self.avg_current);
+        let amps = sample.amps.0;
+        let current_bias = amps - self.true_current(amps);
+        let current_bias = if current_bias.is_finite() {
+            current_bias
+        } else {
+            self.x[I_OFFSET]
+        };
         self.estimate = Estimate {
             t: sample.t,
             status,
@@ -528,15 +670,128 @@ impl Estimator {
             soc_std: Percent(soc_std_pct),
             consumed_mah: self.consumed_c / 3.6,
             energy_wh: self.energy_j / 3600.0,
-            ocv: Volts(self.ocv.eval(soc_pct)),
+            ocv: Volts(self.ocv.eval(soc_pct) + self.x[OCV_OFFSET]),
             r_internal_ohm: el.r_total() * self.x[R_SCALE],
-            current_bias: Amps(self.x[BIAS]),
+            current_bias: Amps(current_bias),
             volts: sample.volts,
             amps: sample.amps,
             time_remaining_s,
             charge_state: self.charge_state,
             faults,
         };
+    }
+}
+
+/// The profile's OCV knots joined by a shape-preserving cubic (monotone
+/// piecewise-cubic Hermite, Fritsch–Carlson, with the three-point end
+/// slopes). A rested pack's OCV is a smooth curve; chords between knots 5 %
+/// apart sit up to 2–5 mV off it, which the filter, weighing thousands of
+/// samples, would read as SOC or as a current-sensor gain error. The cubic
+/// passes through every knot, never overshoots between them (monotone knots
+/// stay monotone) and has a continuous slope for the Jacobian.
+#[derive(Debug, Clone)]
+struct SmoothOcv {
+    xs: Vec<f64>,
+    ys: Vec<f64>,
+    /// dy/dx at each knot.
+    ms: Vec<f64>,
+}
+
+impl SmoothOcv {
+    fn new(table: &Table) -> Self {
+        let (xs, ys): (Vec<f64>, Vec<f64>) = table.points().unzip();
+        let n = xs.len();
+        let h: Vec<f64> = xs.windows(2).map(|w| w[1] - w[0]).collect();
+        let d: Vec<f64> = (0..n - 1).map(|i| (ys[i + 1] - ys[i]) / h[i]).collect();
+        let mut ms = vec![0.0; n];
+        if n == 2 {
+            ms = vec![d[0], d[0]];
+        } else {
+            for i in 1..n - 1 {
+                if d[i - 1] * d[i] > 0.0 {
+                    let w1 = 2.0 * h[i] + h[i - 1];
+                    let w2 = h[i] + 2.0 * h[i - 1];
+                    ms[i] = (w1 + w2) / (w1 / d[i - 1] + w2 / d[i]);
+                }
+            }
+            let end = |h0: f64, h1: f64, d0: f64, d1: f64| {
+                let m = ((2.0 * h0 + h1) * d0 - h0 * d1) / (h0 + h1);
+                if m * d0 <= 0.0 {
+                    0.0
+                } else if d0 * d1 <= 0.0 && m.abs() > 3.0 * d0.abs() {
+                    3.0 * d0
+                } else {
+                    m
+                }
+            };
+            ms[0] = end(h[0], h[1], d[0], d[1]);
+            ms[n - 1] = end(h[n - 2], h[n - 3], d[n - 2], d[n - 3]);
+        }
+        Self { xs, ys, ms }
+    }
+
+    /// Segment index and position t in [0, 1] within it, for x inside the
+    /// knots.
+    fn locate(&self, x: f64) -> (usize, f64) {
+        let n = self.xs.len();
+        let i = self.xs.partition_point(|&k| k <= x).clamp(1, n - 1) - 1;
+        (i, (x - self.xs[i]) / (self.xs[i + 1] - self.xs[i]))
+    }
+
+    /// OCV at `x` percent, clamped to the end values outside the knots (and
+    /// the lowest value for NaN).
+    fn eval(&self, x: f64) -> f64 {
+        let n = self.xs.len();
+        if x.is_nan() || x <= self.xs[0] {
+            return self.ys[0];
+        }
+        if x >= self.xs[n - 1] {
+            return self.ys[n - 1];
+        }
+        let (i, t) = self.locate(x);
+        let h = self.xs[i + 1] - self.xs[i];
+        let (t2, t3) = (t * t, t * t * t);
+        (2.0 * t3 - 3.0 * t2 + 1.0) * self.ys[i]
+            + (t3 - 2.0 * t2 + t) * h * self.ms[i]
+            + (-2.0 * t3 + 3.0 * t2) * self.ys[i + 1]
+            + (t3 - t2) * h * self.ms[i + 1]
+    }
+
+    /// dOCV/dx at `x` percent (0 outside the knots, where it is clamped).
+    fn slope(&self, x: f64) -> f64 {
+        let n = self.xs.len();
+        if x.is_nan() || x < self.xs[0] || x > self.xs[n - 1] {
+            return 0.0;
+        }
+        let (i, t) = self.locate(x.min(self.xs[n - 1]));
+        let h = self.xs[i + 1] - self.xs[i];
+        let t2 = t * t;
+        ((6.0 * t2 - 6.0 * t) * self.ys[i]
+            + (3.0 * t2 - 4.0 * t + 1.0) * h * self.ms[i]
+            + (-6.0 * t2 + 6.0 * t) * self.ys[i + 1])
+            / h
+            + (3.0 * t2 - 2.0 * t) * self.ms[i + 1]
+    }
+
+    /// The lowest x at which the curve reaches `y`, clamped to the knots.
+    fn invert(&self, y: f64) -> f64 {
+        let n = self.xs.len();
+        let (mut lo, mut hi) = (self.xs[0], self.xs[n - 1]);
+        if y.is_nan() || y <= self.ys[0] {
+            return lo;
+        }
+        if y >= self.ys[n - 1] {
+            return hi;
+        }
+        for _ in 0..60 {
+            let mid = 0.5 * (lo + hi);
+            if self.eval(mid) < y {
+                lo = mid;
+            } else {
+                hi = mid;
+            }
+        }
+        0.5 * (lo + hi)
     }
 }
 
@@ -565,5 +820,341 @@ fn next_charge_state(
     } else {
         // Improving: only as far as SOC minus the hysteresis allows.
         raw(soc - hysteresis).min(current)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::battery::model::PackState;
+    use crate::bench::accuracy::{AccuracyConfig, LoadProfile, run_case};
+    use crate::sample::InvalidReason;
+    use proptest::prelude::*;
+
+    fn zippy() -> Profile {
+        Profile::builtin("zippy-5000-4s").unwrap()
+    }
+
+    fn sample(t: f64, v: f64, i: f64) -> Sample {
+        Sample::new(Seconds(t), Volts(v), Amps(i))
+    }
+
+    fn assert_sane(e: &Estimate) {
+        assert!((0.0..=100.0).contains(&e.soc.0), "soc {}", e.soc.0);
+        assert!(
+            e.soc_std.0.is_finite() && e.soc_std.0 >= 0.0,
+            "std {}",
+            e.soc_std.0
+        );
+        for (name, v) in [
+            ("consumed_mah", e.consumed_mah),
+            ("energy_wh", e.energy_wh),
+            ("ocv", e.ocv.0),
+            ("r_internal_ohm", e.r_internal_ohm),
+            ("current_bias", e.current_bias.0),
+        ] {
+            assert!(v.is_finite(), "{name} = {v}");
+        }
+        if let Some(tr) = e.time_remaining_s {
+            assert!(tr.is_finite() && tr >= 0.0, "time_remaining {tr}");
+        }
+    }
+
+    fn any_value() -> impl Strategy<Value = f64> {
+        prop_oneof![
+            Just(f64::NAN),
+            Just(f64::INFINITY),
+            Just(f64::NEG_INFINITY),
+            Just(0.0),
+            Just(f64::MAX),
+            Just(-f64::MAX),
+            -1e6..1e6f64,
+            any::<f64>(),
+        ]
+    }
+
+    fn pack_volts() -> impl Strategy<Value = f64> {
+        prop_oneof![3 => 12.0..17.5f64, 1 => any_value()]
+    }
+
+    fn pack_amps() -> impl Strategy<Value = f64> {
+        prop_oneof![3 => -5.0..60.0f64, 1 => any_value()]
+    }
+
+    fn time_step() -> impl Strategy<Value = f64> {
+        prop_oneof![
+            4 => 0.001..1.0f64,
+            1 => Just(0.0),
+            1 => -1e3..0.0f64,
+            1 => Just(1e9),
+            1 => Just(f64::MAX),
+            1 => Just(f64::NAN),
+            1 => Just(f64::INFINITY),
+        ]
+    }
+
+    fn validity() -> impl Strategy<Value = Result<(), InvalidReason>> {
+        prop_oneof![
+            6 => Just(Ok(())),
+            1 => Just(Err(InvalidReason::StuckCode)),
+            1 => Just(Err(InvalidReason::BusError)),
+            1 => Just(Err(InvalidReason::NotFinite)),
+        ]
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(128))]
+
+        /// Whatever arrives, SOC stays in [0, 100], its spread finite and
+        /// non-negative, nothing is NaN, and an unusable sample changes no
+        /// SOC.
+        #[test]
+        fn estimate_stays_sane(
+            steps in prop::collection::vec(
+                (time_step(), pack_volts(), pack_amps(), validity()),
+                1..150,
+            ),
+            maxamps in any::<bool>(),
+        ) {
+            let profile = if maxamps {
+                Profile::builtin("maxamps-11000-4s").unwrap()
+            } else {
+                zippy()
+            };
+            let mut est = Estimator::new(&profile, &EstimatorConfig::default());
+            let mut t = 0.0f64;
+            for (dt, v, i, validity) in steps {
+                let ts = t + dt;
+                if ts.is_finite() {
+                    t = ts;
+                }
+                let s = Sample {
+                    t: Seconds(ts),
+                    volts: Volts(v),
+                    amps: Amps(i),
+                    raw: None,
+                    validity,
+                };
+                let before = est.estimate().soc;
+                let e = *est.update(&s);
+                assert_sane(&e);
+                if !s.is_usable() {
+                    prop_assert_eq!(e.soc, before);
+                    prop_assert!(e.faults.contains(Faults::INVALID_SAMPLE));
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn rest_start_waits_then_reads_the_ocv_table() {
+        let profile = zippy();
+        let cfg = EstimatorConfig::default();
+        for v in [16.4, 15.8, 15.4] {
+            let mut est = Estimator::new(&profile, &cfg);
+            let expected = profile.ocv.invert(v);
+            let mut t = 0.0;
+            while t < cfg.rest_time_s - 1e-9 {
+                let e = est.update(&sample(t, v, 0.1));
+                assert_eq!(e.status, SocStatus::Unknown, "t = {t}");
+                assert_eq!(e.charge_state, ChargeState::Unknown);
+                t += 0.1;
+            }
+            let e = *est.update(&sample(cfg.rest_time_s + 0.05, v, 0.1));
+            assert_eq!(e.status, SocStatus::Tracking, "{v} V");
+            assert!(
+                (e.soc.0 - expected).abs() < 0.3,
+                "{v} V: {} % against the table's {expected} %",
+                e.soc.0
+            );
+            assert_ne!(e.charge_state, ChargeState::Unknown);
+        }
+    }
+
+    #[test]
+    fn load_before_any_rest_is_uncertain() {
+        let profile = zippy();
+        let cfg = EstimatorConfig::default();
+        let mut est = Estimator::new(&profile, &cfg);
+        for k in 0..200 {
+            let e = est.update(&sample(f64::from(k) * 0.1, 15.3, 12.0));
+            assert_eq!(e.status, SocStatus::Uncertain, "sample {k}");
+        }
+        // A rest long enough makes it a rested start.
+        let mut last = *est.estimate();
+        for k in 0..50 {
+            last = *est.update(&sample(20.0 + f64::from(k) * 0.1, 15.6, 0.0));
+        }
+        assert_eq!(last.status, SocStatus::Tracking);
+    }
+
+    /// Feeds the true voltage and current of an ideal pack straight in.
+    fn ideal_discharge(
+        profile: &Profile,
+        seconds: f64,
+        hz: f64,
+        mut f: impl FnMut(f64, f64, &Estimate),
+    ) {
+        let model = PackModel::new(profile, Mismatch::NONE);
+        let mut pack = PackState::rested(0.95);
+        let mut est = Estimator::new(profile, &EstimatorConfig::default());
+        let dt = 1.0 / hz;
+        let steps = (seconds * hz) as u64;
+        for k in 0..=steps {
+            let t = k as f64 * dt;
+            let i = if t < 10.0 {
+                0.0
+            } else {
+                LoadProfile::Hover.current_a(t - 10.0, &[0.3, 1.7, 4.1])
+            };
+            let e = *est.update(&sample(t, pack.terminal_voltage(&model, i), i));
+            f(t, i, &e);
+            pack.step(&model, i, dt);
+        }
+    }
+
+    #[test]
+    fn coulomb_count_of_a_perfect_sensor_is_the_charge_drawn() {
+        let profile = zippy();
+        let mut charge = 0.0;
+        let mut last: Option<(f64, f64)> = None;
+        let mut consumed = 0.0;
+        ideal_discharge(&profile, 600.0, 10.0, |t, i, e| {
+            if let Some((t0, i0)) = last {
+                charge += 0.5 * (i0 + i) * (t - t0);
+            }
+            last = Some((t, i));
+            consumed = e.consumed_mah;
+        });
+        let expected = charge / 3.6;
+        assert!(expected > 1500.0, "{expected} mAh");
+        assert!(
+            (consumed - expected).abs() <= 0.005 * expected,
+            "{consumed} mAh counted, {expected} mAh drawn"
+        );
+    }
+
+    #[test]
+    fn charge_state_moves_down_at_once_and_up_with_hysteresis() {
+        let th = zippy().spec.thresholds;
+        let h = 1.0;
+        let mut cs = ChargeState::Unknown;
+        let mut go = |soc: f64| {
+            cs = next_charge_state(cs, soc, &th, h);
+            cs
+        };
+        use ChargeState::*;
+        assert_eq!(go(50.0), Ok);
+        assert_eq!(go(th.low_pct - 0.1), Low);
+        assert_eq!(go(th.low_pct + 0.5), Low, "within the hysteresis");
+        assert_eq!(go(th.low_pct + 1.1), Ok);
+        assert_eq!(go(th.low_pct - 0.1), Low);
+        assert_eq!(go(th.critical_pct - 0.1), Critical);
+        assert_eq!(go(th.emergency_pct - 0.1), Emergency);
+        assert_eq!(go(th.emergency_pct + 0.9), Emergency);
+        assert_eq!(go(th.emergency_pct + 1.1), Critical);
+        assert_eq!(go(th.critical_pct + 0.5), Critical);
+        assert_eq!(go(th.critical_pct + 1.5), Low);
+        // A big recovery (a fresh pack) goes straight to OK; a big drop
+        // straight to EMERGENCY.
+        assert_eq!(go(90.0), Ok);
+        assert_eq!(go(5.0), Emergency);
+        // From Unknown the raw state applies with no hysteresis.
+        assert_eq!(next_charge_state(Unknown, th.low_pct + 0.1, &th, h), Ok);
+    }
+
+    #[test]
+    fn socpilot_beats_coulomb_counting_on_the_zippy_hover() {
+        let cfg = AccuracyConfig {
+            sample_rate_hz: 20.0,
+            ..AccuracyConfig::default()
+        };
+        let r = run_case(&zippy(), LoadProfile::Hover, &cfg);
+        assert!(
+            r.socpilot.max_pp < r.coulomb_from_full.max_pp,
+            "{:?} vs {:?}",
+            r.socpilot,
+            r.coulomb_from_full
+        );
+        assert!(r.socpilot.rms_pp < r.coulomb_from_full.rms_pp);
+        assert!(
+            r.socpilot.max_pp <= 1.5 && r.socpilot.rms_pp <= 0.7,
+            "{:?}",
+            r.socpilot
+        );
+    }
+
+    #[test]
+    fn a_voltage_spike_is_flagged_and_barely_moves_soc() {
+        let profile = zippy();
+        let mut est = Estimator::new(&profile, &EstimatorConfig::default());
+        for k in 0..100 {
+            est.update(&sample(f64::from(k) * 0.1, 15.8, 0.0));
+        }
+        let before = est.estimate().soc.0;
+        let e = *est.update(&sample(10.0, 11.0, 0.0));
+        assert!(e.faults.contains(Faults::SPIKES));
+        assert!((e.soc.0 - before).abs() < 0.2, "{before} -> {}", e.soc.0);
+        let e = *est.update(&sample(10.1, 15.8, 0.0));
+        assert!(!e.faults.contains(Faults::SPIKES));
+    }
+
+    #[test]
+    fn default_config_is_valid_and_every_field_is_checked() {
+        let cfg = EstimatorConfig::default();
+        cfg.validate().unwrap();
+        let table = toml::Value::try_from(&cfg).unwrap();
+        let keys: Vec<String> = table.as_table().unwrap().keys().cloned().collect();
+        assert!(keys.len() >= 18, "{keys:?}");
+        for key in keys {
+            for bad in [f64::NAN, -1e9, 1e9] {
+                let mut t = table.clone();
+                t.as_table_mut()
+                    .unwrap()
+                    .insert(key.clone(), toml::Value::Float(bad));
+                let broken: EstimatorConfig = t.try_into().unwrap();
+                let err = broken
+                    .validate()
+                    .expect_err(&format!("{key} = {bad} passed"));
+                assert_eq!(err.key, key);
+            }
+        }
+        let unknown = toml::from_str::<EstimatorConfig>("bogus = 1.0");
+        assert!(unknown.is_err());
+        let partial: EstimatorConfig = toml::from_str("rest_time_s = 5.0").unwrap();
+        assert_eq!(partial.rest_time_s, 5.0);
+        assert_eq!(partial.voltage_noise_v, cfg.voltage_noise_v);
+    }
+
+    #[test]
+    fn smooth_ocv_passes_through_the_knots_and_stays_monotone() {
+        let profile = zippy();
+        let smooth = SmoothOcv::new(&profile.ocv);
+        for (x, y) in profile.ocv.points() {
+            assert!((smooth.eval(x) - y).abs() < 1e-12);
+        }
+        let mut prev = smooth.eval(0.0);
+        for k in 1..=10_000 {
+            let x = f64::from(k) * 0.01;
+            let y = smooth.eval(x);
+            assert!(y >= prev - 1e-12, "falls at {x} %");
+            assert!(smooth.slope(x) >= -1e-12);
+            // The slope is the derivative of eval.
+            if (1.0..99.0).contains(&x) {
+                let num = (smooth.eval(x + 1e-6) - smooth.eval(x - 1e-6)) / 2e-6;
+                assert!((num - smooth.slope(x)).abs() < 1e-4, "slope at {x} %");
+            }
+            if (3.0..100.0).contains(&x) {
+                assert!((smooth.invert(y) - x).abs() < 1e-6, "invert at {x} %");
+            }
+            prev = y;
+        }
+        // Near the model's own curve, where the chords are mV off.
+        let model = PackModel::new(&profile, Mismatch::NONE);
+        for k in 200..=1000 {
+            let soc = f64::from(k) / 10.0;
+            let err = (smooth.eval(soc) - model.elements(soc / 100.0).e0).abs();
+            assert!(err < 1e-3, "{err} V at {soc} %");
+        }
     }
 }
