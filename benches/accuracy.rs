@@ -3,6 +3,6 @@
 
 fn main() {
     use socpilot::bench::accuracy::{AccuracyConfig, render_table, run_all};
-    let results = run_all(&AccuracyConfig::default());
-    print!("{}", render_table(&results));
+    let cfg = AccuracyConfig::default();
+    print!("{}", render_table(&run_all(&cfg), &cfg));
 }

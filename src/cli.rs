@@ -66,6 +66,10 @@ pub enum BenchWhich {
         /// Sample rate of the simulated front-end.
         #[arg(long, default_value_t = 50.0)]
         rate_hz: f64,
+        /// True SOC of the pack at the start (the benchmark's figure is
+        /// from a full pack).
+        #[arg(long, default_value_t = 100.0)]
+        start_soc: f64,
         /// Print JSON instead of a table.
         #[arg(long)]
         json: bool,
@@ -84,9 +88,24 @@ pub fn run(cli: Cli) -> ExitCode {
             BenchWhich::Accuracy {
                 seed,
                 rate_hz,
+                start_soc,
                 json,
-            } => bench_accuracy(seed, rate_hz, json),
+            } => bench_accuracy(seed, rate_hz, start_soc, json),
         },
+    }
+}
+
+/// Writes `text` to standard output. A closed pipe (`socpilot … | head`)
+/// ends the command quietly instead of panicking as `print!` would.
+fn emit(text: &str) -> ExitCode {
+    let mut out = std::io::stdout().lock();
+    match out.write_all(text.as_bytes()).and_then(|()| out.flush()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("socpilot: cannot write to standard output: {e}");
+            ExitCode::FAILURE
+        }
     }
 }
 
@@ -99,7 +118,7 @@ fn config_check(file: &Path) -> ExitCode {
     match Config::load(file) {
         Ok(settings) => {
             let p = &settings.profile;
-            println!(
+            emit(&format!(
                 "{}: ok: pack {} ({}S{}P, {} mAh each, Qc {} C), estimator rest {} A for {} s, stale after {} ms",
                 file.display(),
                 p.name(),
@@ -110,8 +129,7 @@ fn config_check(file: &Path) -> ExitCode {
                 settings.config.estimator.rest_current_a,
                 settings.config.estimator.rest_time_s,
                 settings.config.safety.stale_after_ms,
-            );
-            ExitCode::SUCCESS
+            ))
         }
         Err(e) => config_error(&e),
     }
@@ -126,10 +144,7 @@ fn config_show(file: Option<&Path>) -> ExitCode {
         None => Config::defaults(),
     };
     match toml::to_string_pretty(&settings.config) {
-        Ok(text) => {
-            print!("{text}");
-            ExitCode::SUCCESS
-        }
+        Ok(text) => emit(&text),
         Err(e) => {
             eprintln!("socpilot: cannot print the configuration: {e}");
             ExitCode::FAILURE
@@ -163,39 +178,37 @@ fn profiles(file: Option<&Path>) -> ExitCode {
         },
         None => Profile::builtins(),
     };
-    let mut out = std::io::stdout().lock();
-    for p in &list {
-        if writeln!(out, "{}", profile_line(p)).is_err() {
-            return ExitCode::FAILURE;
-        }
-    }
-    ExitCode::SUCCESS
+    let text: String = list.iter().map(|p| profile_line(p) + "\n").collect();
+    emit(&text)
 }
 
-fn bench_accuracy(seed: u64, rate_hz: f64, json: bool) -> ExitCode {
+fn bench_accuracy(seed: u64, rate_hz: f64, start_soc: f64, json: bool) -> ExitCode {
     if !(rate_hz.is_finite() && (1.0..=1000.0).contains(&rate_hz)) {
         eprintln!("socpilot: --rate-hz must be between 1 and 1000, got {rate_hz}");
+        return ExitCode::from(2);
+    }
+    if !(start_soc.is_finite() && (20.0..=100.0).contains(&start_soc)) {
+        eprintln!("socpilot: --start-soc must be between 20 and 100, got {start_soc}");
         return ExitCode::from(2);
     }
     let cfg = AccuracyConfig {
         seed,
         sample_rate_hz: rate_hz,
+        start_soc_pct: start_soc,
         ..AccuracyConfig::default()
     };
     let results = accuracy::run_all(&cfg);
     if json {
-        match serde_json::to_string_pretty(&results) {
-            Ok(s) => println!("{s}"),
+        return match serde_json::to_string_pretty(&results) {
+            Ok(s) => emit(&(s + "\n")),
             Err(e) => {
                 eprintln!("socpilot: {e}");
-                return ExitCode::FAILURE;
+                ExitCode::FAILURE
             }
-        }
-    } else {
-        print!("{}", accuracy::render_table(&results));
-        println!(
-            "sensor: +5 % current gain, +0.2 A offset, 10-bit ADC; pack: R x1.2, C x0.8, OCV +5 mV/cell; {rate_hz} Hz, seed {seed}"
-        );
+        };
     }
-    ExitCode::SUCCESS
+    emit(&format!(
+        "{}sensor: +5 % current gain, +0.2 A offset, 10-bit ADC; pack: R x1.2, C x0.8, OCV +5 mV/cell; {rate_hz} Hz, seed {seed}\n",
+        accuracy::render_table(&results, &cfg)
+    ))
 }

@@ -222,6 +222,119 @@ impl From<Table> for Vec<[f64; 2]> {
     }
 }
 
+/// A table's knots joined by a shape-preserving cubic (monotone
+/// piecewise-cubic Hermite, Fritsch–Carlson, with the three-point end
+/// slopes). A rested pack's OCV is a smooth curve; chords between knots 5 %
+/// apart sit up to 2–5 mV off it, which the filter, weighing thousands of
+/// samples, would read as SOC or as a current-sensor gain error. The cubic
+/// passes through every knot, never overshoots between them (monotone knots
+/// stay monotone) and has a continuous slope for the Jacobian.
+#[derive(Debug, Clone)]
+pub struct MonotoneCubic {
+    xs: Vec<f64>,
+    ys: Vec<f64>,
+    /// dy/dx at each knot.
+    ms: Vec<f64>,
+}
+
+impl MonotoneCubic {
+    pub fn new(table: &Table) -> Self {
+        let (xs, ys): (Vec<f64>, Vec<f64>) = table.points().unzip();
+        let n = xs.len();
+        let h: Vec<f64> = xs.windows(2).map(|w| w[1] - w[0]).collect();
+        let d: Vec<f64> = (0..n - 1).map(|i| (ys[i + 1] - ys[i]) / h[i]).collect();
+        let mut ms = vec![0.0; n];
+        if n == 2 {
+            ms = vec![d[0], d[0]];
+        } else {
+            for i in 1..n - 1 {
+                if d[i - 1] * d[i] > 0.0 {
+                    let w1 = 2.0 * h[i] + h[i - 1];
+                    let w2 = h[i] + 2.0 * h[i - 1];
+                    ms[i] = (w1 + w2) / (w1 / d[i - 1] + w2 / d[i]);
+                }
+            }
+            let end = |h0: f64, h1: f64, d0: f64, d1: f64| {
+                let m = ((2.0 * h0 + h1) * d0 - h0 * d1) / (h0 + h1);
+                if m * d0 <= 0.0 {
+                    0.0
+                } else if d0 * d1 <= 0.0 && m.abs() > 3.0 * d0.abs() {
+                    3.0 * d0
+                } else {
+                    m
+                }
+            };
+            ms[0] = end(h[0], h[1], d[0], d[1]);
+            ms[n - 1] = end(h[n - 2], h[n - 3], d[n - 2], d[n - 3]);
+        }
+        Self { xs, ys, ms }
+    }
+
+    /// Segment index and position t in [0, 1] within it, for x inside the
+    /// knots.
+    fn locate(&self, x: f64) -> (usize, f64) {
+        let n = self.xs.len();
+        let i = self.xs.partition_point(|&k| k <= x).clamp(1, n - 1) - 1;
+        (i, (x - self.xs[i]) / (self.xs[i + 1] - self.xs[i]))
+    }
+
+    /// OCV at `x` percent, clamped to the end values outside the knots (and
+    /// the lowest value for NaN).
+    pub fn eval(&self, x: f64) -> f64 {
+        let n = self.xs.len();
+        if x.is_nan() || x <= self.xs[0] {
+            return self.ys[0];
+        }
+        if x >= self.xs[n - 1] {
+            return self.ys[n - 1];
+        }
+        let (i, t) = self.locate(x);
+        let h = self.xs[i + 1] - self.xs[i];
+        let (t2, t3) = (t * t, t * t * t);
+        (2.0 * t3 - 3.0 * t2 + 1.0) * self.ys[i]
+            + (t3 - 2.0 * t2 + t) * h * self.ms[i]
+            + (-2.0 * t3 + 3.0 * t2) * self.ys[i + 1]
+            + (t3 - t2) * h * self.ms[i + 1]
+    }
+
+    /// dOCV/dx at `x` percent (0 outside the knots, where it is clamped).
+    pub fn slope(&self, x: f64) -> f64 {
+        let n = self.xs.len();
+        if x.is_nan() || x < self.xs[0] || x > self.xs[n - 1] {
+            return 0.0;
+        }
+        let (i, t) = self.locate(x.min(self.xs[n - 1]));
+        let h = self.xs[i + 1] - self.xs[i];
+        let t2 = t * t;
+        ((6.0 * t2 - 6.0 * t) * self.ys[i]
+            + (3.0 * t2 - 4.0 * t + 1.0) * h * self.ms[i]
+            + (-6.0 * t2 + 6.0 * t) * self.ys[i + 1])
+            / h
+            + (3.0 * t2 - 2.0 * t) * self.ms[i + 1]
+    }
+
+    /// The lowest x at which the curve reaches `y`, clamped to the knots.
+    pub fn invert(&self, y: f64) -> f64 {
+        let n = self.xs.len();
+        let (mut lo, mut hi) = (self.xs[0], self.xs[n - 1]);
+        if y.is_nan() || y <= self.ys[0] {
+            return lo;
+        }
+        if y >= self.ys[n - 1] {
+            return hi;
+        }
+        for _ in 0..60 {
+            let mid = 0.5 * (lo + hi);
+            if self.eval(mid) < y {
+                lo = mid;
+            } else {
+                hi = mid;
+            }
+        }
+        0.5 * (lo + hi)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

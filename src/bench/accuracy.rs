@@ -65,6 +65,10 @@ pub struct AccuracyConfig {
     pub estimator: EstimatorConfig,
     /// Seconds of rest before the load starts (lets every estimator read OCV).
     pub initial_rest_s: f64,
+    /// True SOC of the rested pack at the start. The benchmark
+    /// starts full; a part-charged start shows what an assumed-full start
+    /// (ArduPilot) costs.
+    pub start_soc_pct: f64,
     /// The run stops when the true SOC reaches this.
     pub end_soc_pct: f64,
     pub seed: u64,
@@ -78,6 +82,7 @@ impl Default for AccuracyConfig {
             sensors: SensorModel::benchmark(),
             estimator: EstimatorConfig::default(),
             initial_rest_s: 10.0,
+            start_soc_pct: 100.0,
             end_soc_pct: 10.0,
             seed: 1,
         }
@@ -132,7 +137,7 @@ pub fn run_case(profile: &Profile, load: LoadProfile, cfg: &AccuracyConfig) -> C
     let mut rng = StdRng::seed_from_u64(cfg.seed);
     let phases = [0.3, 1.7, 4.1];
     let truth_model = PackModel::new(profile, cfg.truth);
-    let mut truth = PackState::rested(1.0);
+    let mut truth = PackState::rested(cfg.start_soc_pct / 100.0);
     let dt = 1.0 / cfg.sample_rate_hz;
 
     let mut ours = Estimator::new(profile, &cfg.estimator);
@@ -212,9 +217,12 @@ pub fn meets_target(r: &CaseResult) -> bool {
 }
 
 /// A plain-text table of the results.
-pub fn render_table(results: &[CaseResult]) -> String {
+pub fn render_table(results: &[CaseResult], cfg: &AccuracyConfig) -> String {
     let mut s = String::new();
-    s.push_str("SOC error, percentage points (max / RMS), true SOC 100 % -> 10 %\n");
+    s.push_str(&format!(
+        "SOC error, percentage points (max / RMS), true SOC {} % -> {} %\n",
+        cfg.start_soc_pct, cfg.end_soc_pct
+    ));
     s.push_str(&format!(
         "{:<18} {:<7} {:>7} | {:>15} | {:>15} | {:>15} | {:>15} | target\n",
         "pack", "load", "min", "CC from 100 %", "CC from OCV", "PX4-style blend", "socpilot EKF"
