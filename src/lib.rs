@@ -7,6 +7,7 @@
 //!
 //! # Layout
 //! - [`units`], [`sample`], [`validate`]: small shared types.
+//! - [`hw`]: the AD7997 driver (embedded-hal 1.0).
 //! - [`battery`]: pure science — tables, pack profiles, the Chen–Rincón-Mora
 //!   pack model and the SOC estimator.
 //! - `control`: pure control — kb compensator, eq. 15 altitude PID, thrust
@@ -20,6 +21,7 @@ pub mod bench;
 pub mod cli;
 pub mod config;
 pub mod control;
+pub mod hw;
 pub mod pipeline;
 pub mod sample;
 pub mod sim;
