@@ -39,6 +39,7 @@ use serde::{Deserialize, Serialize};
 use crate::battery::estimator::EstimatorConfig;
 use crate::battery::profile::{Profile, ProfileError, Thresholds};
 use crate::control::{AltitudeConfig, CompensationConfig, ThrustConfig};
+use crate::hw::AdcConfig;
 use crate::validate::{FieldError, check_range};
 
 /// The whole configuration file.
@@ -57,6 +58,8 @@ pub struct Config {
     pub thrust: ThrustConfig,
     #[serde(default)]
     pub safety: SafetyConfig,
+    #[serde(default)]
+    pub adc: AdcConfig,
 }
 
 /// Which pack profile to use, and per-installation overrides of it.
@@ -175,6 +178,7 @@ impl Config {
         self.altitude.validate().map_err(|e| e.within("altitude"))?;
         self.thrust.validate().map_err(|e| e.within("thrust"))?;
         self.safety.validate().map_err(|e| e.within("safety"))?;
+        self.adc.validate().map_err(|e| e.within("adc"))?;
         if let Some(n) = self.battery.packs_parallel
             && !(1..=16).contains(&n)
         {

@@ -15,6 +15,9 @@ pub enum InvalidReason {
     CurrentOutOfRange,
     /// The bus transfer failed; no reading was obtained.
     BusError,
+    /// The ADC answered, but not sensibly (another channel's result, a
+    /// corrupted word, a configuration that does not read back).
+    BadResponse,
     /// A value was NaN or infinite.
     NotFinite,
 }
@@ -26,6 +29,7 @@ impl std::fmt::Display for InvalidReason {
             Self::CellVoltageOutOfRange => "cell voltage outside the plausible window",
             Self::CurrentOutOfRange => "current beyond the sensor range",
             Self::BusError => "I2C transfer failed",
+            Self::BadResponse => "ADC answered with a malformed or mismatched result",
             Self::NotFinite => "non-finite value",
         })
     }

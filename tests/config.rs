@@ -84,6 +84,25 @@ fn broken_configs_name_their_key() {
             "thrust.pwm.min_ms",
         ),
         ("[safety]\nstale_after_ms = 0\n", "safety.stale_after_ms"),
+        ("[adc]\naddress = 0x48\n", "adc.address"),
+        ("[adc]\nvoltage_channel = 0\n", "adc.voltage_channel"),
+        (
+            "[adc]\nvoltage_channel = 2\ncurrent_channel = 2\n",
+            "adc.current_channel",
+        ),
+        ("[adc]\nreference_v = 6.0\n", "adc.reference_v"),
+        (
+            "[adc.current]\nsensitivity = 40.0\n",
+            "adc.current.sensitivity",
+        ),
+        (
+            "[adc.current]\nsensitivity_mv_per_a = 0.0\n",
+            "adc.current.sensitivity_mv_per_a",
+        ),
+        (
+            "[adc.plausibility]\ncell_v_min = 4.0\ncell_v_max = 3.0\n",
+            "adc.plausibility.cell_v_min",
+        ),
     ];
     for (text, key) in cases {
         assert_eq!(key_of(text), key, "for:\n{text}");
