@@ -40,6 +40,7 @@ use crate::battery::estimator::EstimatorConfig;
 use crate::battery::profile::{Profile, ProfileError, Thresholds};
 use crate::control::{AltitudeConfig, CompensationConfig, ThrustConfig};
 use crate::hw::AdcConfig;
+use crate::hw::sampler::SamplingConfig;
 use crate::validate::{FieldError, check_range};
 
 /// The whole configuration file.
@@ -60,6 +61,8 @@ pub struct Config {
     pub safety: SafetyConfig,
     #[serde(default)]
     pub adc: AdcConfig,
+    #[serde(default)]
+    pub sampling: SamplingConfig,
 }
 
 /// Which pack profile to use, and per-installation overrides of it.
@@ -179,6 +182,7 @@ impl Config {
         self.thrust.validate().map_err(|e| e.within("thrust"))?;
         self.safety.validate().map_err(|e| e.within("safety"))?;
         self.adc.validate().map_err(|e| e.within("adc"))?;
+        self.sampling.validate().map_err(|e| e.within("sampling"))?;
         if let Some(n) = self.battery.packs_parallel
             && !(1..=16).contains(&n)
         {

@@ -103,6 +103,11 @@ fn broken_configs_name_their_key() {
             "[adc.plausibility]\ncell_v_min = 4.0\ncell_v_max = 3.0\n",
             "adc.plausibility.cell_v_min",
         ),
+        ("[sampling]\nrate_hz = 1000.0\n", "sampling.rate_hz"),
+        (
+            "[sampling]\nrate_hz = 512.0\nretry_backoff_us = 1000\n",
+            "sampling.retry_backoff_us",
+        ),
     ];
     for (text, key) in cases {
         assert_eq!(key_of(text), key, "for:\n{text}");

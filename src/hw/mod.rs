@@ -1,5 +1,6 @@
 //! The hardware side: the AD7997 driver, the analog front-end that turns its
-//! codes into pack volts and amps, and the Linux I2C bus it runs on.
+//! codes into pack volts and amps, the sampler that reads it on its own
+//! thread, and the Linux I2C bus it runs on.
 //!
 //! Everything above the bus is generic over [`embedded_hal::i2c::I2c`], so
 //! the same code runs on `/dev/i2c-*`, on embedded-hal-mock in the driver
@@ -9,6 +10,7 @@ pub mod ad7997;
 pub mod clock;
 pub mod frontend;
 pub mod linux;
+pub mod sampler;
 
 use std::path::PathBuf;
 

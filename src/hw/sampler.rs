@@ -1,0 +1,761 @@
+//! The sampling policy: read the pack at a fixed rate, retry a failed
+//! transfer a bounded number of times, mark the data stale after a while
+//! without a good sample, and find the chip again by itself when the bus
+//! comes back.
+//!
+//! [`Sampler`] is the policy as a plain blocking step function over any
+//! [`I2c`] bus and any [`Clock`]: tests drive it tick by tick in virtual
+//! time. [`spawn`] runs it on its own OS thread (blocking I2C never touches
+//! the async runtime) and hands its events to a tokio channel.
+//!
+//! Policy, per tick:
+//! 1. Wait for the tick (the rate's period, phase kept; missed ticks are
+//!    skipped and counted, not caught up).
+//! 2. If the chip is not known to be configured (start-up, or any failure
+//!    since: it may have lost power), turn its cycle timer off and write
+//!    and verify the configuration register.
+//! 3. Read `oversample` sequence conversions. A failed transfer, a wrong
+//!    channel id or a corrupted word is retried up to `retries` times after
+//!    `retry_backoff_us`, doubling each time; validation keeps the whole
+//!    backoff inside one period.
+//! 4. Emit [`SamplerEvent::Sample`]: the front-end's sample, or an invalid
+//!    one ([`InvalidReason::BusError`] / [`InvalidReason::BadResponse`])
+//!    when every attempt failed, so the pipeline stops trusting the data at
+//!    once rather than only when it turns stale.
+//! 5. After `stale_after_ms` without a usable sample, emit
+//!    [`SamplerEvent::Stale`] once. While stale and the bus keeps failing,
+//!    ticks slow to a reconnect backoff (`reconnect_min_ms` doubling to
+//!    `reconnect_max_ms`) instead of hammering a dead bus at full rate.
+//! 6. The first usable sample after that emits [`SamplerEvent::Recovered`]
+//!    and the normal rate resumes.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::thread::JoinHandle;
+
+use embedded_hal::i2c::{ErrorKind, I2c};
+use serde::{Deserialize, Serialize};
+use tokio::sync::mpsc;
+
+use crate::hw::AdcConfig;
+use crate::hw::ad7997::{
+    Ad7997, Channel, ChannelSet, Configuration, CycleTimer, DecodeError, Error, MAX_SEQUENCE,
+    PinMode, Reading,
+};
+use crate::hw::clock::Clock;
+use crate::hw::frontend::FrontEnd;
+use crate::sample::{InvalidReason, RawCounts, Sample};
+use crate::units::Seconds;
+use crate::validate::{FieldError, check_range};
+
+/// `[sampling]`: how often and how stubbornly the ADC is read.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SamplingConfig {
+    /// Samples per second, up to the paper's 512 Hz control rate.
+    pub rate_hz: f64,
+    /// Extra attempts after a failed read within one tick.
+    pub retries: u32,
+    /// Wait before the first retry; doubles for each further one.
+    pub retry_backoff_us: u64,
+    /// No usable sample for this long: the data are stale.
+    pub stale_after_ms: u64,
+    /// While stale with a failing bus, the first reconnect wait; doubles up
+    /// to `reconnect_max_ms`.
+    pub reconnect_min_ms: u64,
+    /// Longest reconnect wait.
+    pub reconnect_max_ms: u64,
+}
+
+impl Default for SamplingConfig {
+    fn default() -> Self {
+        Self {
+            rate_hz: 100.0,
+            retries: 2,
+            retry_backoff_us: 200,
+            stale_after_ms: 200,
+            reconnect_min_ms: 10,
+            reconnect_max_ms: 1000,
+        }
+    }
+}
+
+impl SamplingConfig {
+    /// Seconds between ticks.
+    pub fn period_s(&self) -> f64 {
+        1.0 / self.rate_hz
+    }
+
+    /// Checks every key; the error names it relative to `[sampling]`.
+    pub fn validate(&self) -> Result<(), FieldError> {
+        check_range("rate_hz", self.rate_hz, 1.0, 512.0)?;
+        check_range("retries", f64::from(self.retries), 0.0, 10.0)?;
+        let period_us = self.period_s() * 1e6;
+        let total_backoff_us =
+            self.retry_backoff_us as f64 * (2f64.powi(self.retries as i32) - 1.0);
+        if total_backoff_us >= period_us {
+            return Err(FieldError::new(
+                "retry_backoff_us",
+                format!(
+                    "{} retries from {} us back off {total_backoff_us} us in all, more than one sample period ({period_us:.0} us)",
+                    self.retries, self.retry_backoff_us
+                ),
+            ));
+        }
+        let two_periods_ms = 2000.0 * self.period_s();
+        check_range(
+            "stale_after_ms",
+            self.stale_after_ms as f64,
+            two_periods_ms.ceil(),
+            60_000.0,
+        )?;
+        check_range(
+            "reconnect_min_ms",
+            self.reconnect_min_ms as f64,
+            1.0,
+            60_000.0,
+        )?;
+        check_range(
+            "reconnect_max_ms",
+            self.reconnect_max_ms as f64,
+            self.reconnect_min_ms as f64,
+            60_000.0,
+        )?;
+        Ok(())
+    }
+}
+
+/// Why a read failed, without the bus's error type (events cross threads
+/// and outlive the bus). The kind alone decides the reaction: a missing
+/// acknowledge means nobody answers (wiring, power, address), the others a
+/// disturbed bus or chip.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ReadFailure {
+    /// The transfer failed; embedded-hal's classification.
+    Bus(ErrorKind),
+    /// The chip answered for another channel.
+    ChannelMismatch { expected: Channel, got: Channel },
+    /// A result word with its padding bits set: corrupted on the bus.
+    Corrupt { word: u16 },
+    /// The configuration register did not read back as written.
+    ConfigMismatch { wrote: u16, read: u16 },
+    /// The driver refused the request (a bug, not the bus).
+    Driver,
+}
+
+impl ReadFailure {
+    /// Classifies a driver error.
+    pub fn from_error<E: embedded_hal::i2c::Error>(e: &Error<E>) -> Self {
+        match e {
+            Error::I2c(bus) => Self::Bus(bus.kind()),
+            Error::ChannelMismatch { expected, got, .. } => Self::ChannelMismatch {
+                expected: *expected,
+                got: *got,
+            },
+            Error::Decode(DecodeError::Padding { word }) => Self::Corrupt { word: *word },
+            Error::ConfigMismatch { wrote, read } => Self::ConfigMismatch {
+                wrote: *wrote,
+                read: *read,
+            },
+            _ => Self::Driver,
+        }
+    }
+
+    /// Nobody acknowledged: the device is missing, unpowered or at another
+    /// address.
+    pub fn is_missing_device(&self) -> bool {
+        matches!(self, Self::Bus(ErrorKind::NoAcknowledge(_)))
+    }
+
+    /// The reason a sample without a reading carries.
+    pub fn reason(&self) -> InvalidReason {
+        match self {
+            Self::Bus(_) => InvalidReason::BusError,
+            _ => InvalidReason::BadResponse,
+        }
+    }
+}
+
+impl std::fmt::Display for ReadFailure {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Bus(ErrorKind::NoAcknowledge(_)) => {
+                f.write_str("no acknowledge (device missing, unpowered or at another address)")
+            }
+            Self::Bus(ErrorKind::ArbitrationLoss) => f.write_str("I2C arbitration lost"),
+            Self::Bus(ErrorKind::Bus) => f.write_str("I2C bus error"),
+            Self::Bus(kind) => write!(f, "I2C failure ({kind:?})"),
+            Self::ChannelMismatch { expected, got } => {
+                write!(f, "asked for {expected}, got a result for {got}")
+            }
+            Self::Corrupt { word } => write!(f, "corrupted result word {word:#06x}"),
+            Self::ConfigMismatch { wrote, read } => write!(
+                f,
+                "configuration reads back {read:#06x} after writing {wrote:#06x}"
+            ),
+            Self::Driver => f.write_str("driver refused the request"),
+        }
+    }
+}
+
+/// What the sampler reports.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum SamplerEvent {
+    /// One tick's sample, usable or not. `retries` attempts failed before
+    /// the one that counted; `last_failure` is the latest failure of the
+    /// tick (the reason for the invalid sample when all attempts failed).
+    Sample {
+        sample: Sample,
+        retries: u32,
+        last_failure: Option<ReadFailure>,
+    },
+    /// No usable sample for `stale_after_ms` (once per outage).
+    Stale {
+        at: Seconds,
+        last_good: Option<Seconds>,
+        last_failure: Option<ReadFailure>,
+    },
+    /// The first usable sample after [`SamplerEvent::Stale`].
+    Recovered { at: Seconds, outage_s: f64 },
+}
+
+/// Counters for logs and health reports.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct SamplerStats {
+    /// Ticks read (attempted).
+    pub ticks: u64,
+    /// Ticks that gave a usable sample.
+    pub usable: u64,
+    /// Failed attempts, retried or not.
+    pub failed_transfers: u64,
+    /// Chip (re)configurations: one at start-up, one per recovery.
+    pub configurations: u64,
+    /// Ticks skipped because a tick ran late.
+    pub overruns: u64,
+}
+
+/// The sampling policy over one AD7997.
+#[derive(Debug)]
+pub struct Sampler<I2C, C> {
+    adc: Ad7997<I2C>,
+    frontend: FrontEnd,
+    sequence: Configuration,
+    voltage: Channel,
+    current: Channel,
+    oversample: usize,
+    cfg: SamplingConfig,
+    period: f64,
+    clock: C,
+    started: Seconds,
+    next_at: Seconds,
+    configured: bool,
+    last_good: Option<Seconds>,
+    last_failure: Option<ReadFailure>,
+    stale: bool,
+    reconnect_delay: f64,
+    conversions: Vec<RawCounts>,
+    stats: SamplerStats,
+}
+
+impl<I2C: I2c, C: Clock> Sampler<I2C, C> {
+    /// A sampler on `i2c` for the chain in `adc` and a pack of `cells` in
+    /// series. The first tick is due at once. Refuses a configuration that
+    /// does not validate.
+    pub fn new(
+        i2c: I2C,
+        adc: &AdcConfig,
+        sampling: &SamplingConfig,
+        cells: u32,
+        clock: C,
+    ) -> Result<Self, FieldError> {
+        adc.validate().map_err(|e| e.within("adc"))?;
+        sampling.validate().map_err(|e| e.within("sampling"))?;
+        let voltage = adc
+            .voltage_input()
+            .map_err(|m| FieldError::new("adc.voltage_channel", m))?;
+        let current = adc
+            .current_input()
+            .map_err(|m| FieldError::new("adc.current_channel", m))?;
+        let now = clock.now();
+        let oversample = adc.oversample.max(1) as usize;
+        Ok(Self {
+            adc: Ad7997::new(i2c, adc.address),
+            frontend: FrontEnd::new(adc, cells),
+            sequence: Configuration {
+                channels: ChannelSet::empty().with(voltage).with(current),
+                i2c_filter: adc.i2c_filter,
+                pin: PinMode::Unused,
+                pin_active_high: false,
+            },
+            voltage,
+            current,
+            oversample,
+            period: sampling.period_s(),
+            reconnect_delay: sampling.reconnect_min_ms as f64 / 1000.0,
+            cfg: sampling.clone(),
+            clock,
+            started: now,
+            next_at: now,
+            configured: false,
+            last_good: None,
+            last_failure: None,
+            stale: false,
+            conversions: Vec::with_capacity(oversample),
+            stats: SamplerStats::default(),
+        })
+    }
+
+    /// Gives the bus back.
+    pub fn release(self) -> I2C {
+        self.adc.release()
+    }
+
+    /// Counters since start.
+    pub fn stats(&self) -> SamplerStats {
+        self.stats
+    }
+
+    /// When the next tick is due.
+    pub fn next_due(&self) -> Seconds {
+        self.next_at
+    }
+
+    /// Whether the data are currently stale.
+    pub fn is_stale(&self) -> bool {
+        self.stale
+    }
+
+    /// The clock it samples by (shared with a simulated chip).
+    pub fn clock(&self) -> &C {
+        &self.clock
+    }
+
+    /// The conversions it applies, e.g. for its amps per count.
+    pub fn frontend(&self) -> &FrontEnd {
+        &self.frontend
+    }
+
+    /// Waits for the next tick, reads it, and returns what happened: always
+    /// a [`SamplerEvent::Sample`] first, then a `Stale` or `Recovered` when
+    /// the state changed.
+    pub fn step(&mut self) -> Vec<SamplerEvent> {
+        self.clock.sleep_until(self.next_at);
+        let t0 = self.clock.now();
+        let outcome = self.acquire();
+        let t1 = self.clock.now();
+        let t = Seconds(0.5 * (t0.0 + t1.0));
+        self.stats.ticks += 1;
+        let mut events = Vec::with_capacity(2);
+        let bus_failed = outcome.is_err();
+        match outcome {
+            Ok((retries, last_failure)) => {
+                let sample = self.frontend.sample(t, &self.conversions);
+                events.push(SamplerEvent::Sample {
+                    sample,
+                    retries,
+                    last_failure,
+                });
+                if sample.is_usable() {
+                    self.stats.usable += 1;
+                    if self.stale {
+                        let outage_s = t.0 - self.last_good.unwrap_or(self.started).0;
+                        tracing::info!(outage_s, "ADC data fresh again");
+                        events.push(SamplerEvent::Recovered { at: t, outage_s });
+                        self.stale = false;
+                    }
+                    self.last_good = Some(t);
+                } else if let Err(reason) = sample.validity {
+                    tracing::debug!(%reason, "implausible ADC sample");
+                }
+            }
+            Err((failure, attempts)) => {
+                tracing::debug!(%failure, attempts, "ADC read failed");
+                events.push(SamplerEvent::Sample {
+                    sample: FrontEnd::failed(t, failure.reason()),
+                    retries: attempts.saturating_sub(1),
+                    last_failure: Some(failure),
+                });
+            }
+        }
+        let since = self.last_good.unwrap_or(self.started);
+        if !self.stale && t.0 - since.0 >= self.cfg.stale_after_ms as f64 / 1000.0 {
+            self.stale = true;
+            self.reconnect_delay = self.cfg.reconnect_min_ms as f64 / 1000.0;
+            match self.last_failure {
+                Some(f) => tracing::warn!(failure = %f, "ADC data stale"),
+                None => tracing::warn!("ADC data stale: no plausible sample"),
+            }
+            events.push(SamplerEvent::Stale {
+                at: t,
+                last_good: self.last_good,
+                last_failure: self.last_failure,
+            });
+        }
+        self.schedule(bus_failed, t1);
+        events
+    }
+
+    fn schedule(&mut self, bus_failed: bool, now: Seconds) {
+        if bus_failed && self.stale {
+            self.next_at = Seconds(now.0 + self.reconnect_delay);
+            self.reconnect_delay =
+                (self.reconnect_delay * 2.0).min(self.cfg.reconnect_max_ms as f64 / 1000.0);
+            return;
+        }
+        if !bus_failed {
+            self.reconnect_delay = self.cfg.reconnect_min_ms as f64 / 1000.0;
+        }
+        let mut next = self.next_at.0 + self.period;
+        if next <= now.0 {
+            // Late (a slow bus, a stalled thread, a reconnect wait): keep
+            // the phase and skip what was missed.
+            let missed = ((now.0 - next) / self.period).floor() + 1.0;
+            next += missed * self.period;
+            self.stats.overruns += missed as u64;
+        }
+        self.next_at = Seconds(next);
+    }
+
+    /// One tick's reads with retries: Ok((retries, last failure)) or
+    /// Err((failure, attempts)).
+    fn acquire(&mut self) -> Result<(u32, Option<ReadFailure>), (ReadFailure, u32)> {
+        let mut last = None;
+        for attempt in 0..=self.cfg.retries {
+            if attempt > 0 {
+                let backoff =
+                    self.cfg.retry_backoff_us as f64 * 1e-6 * 2f64.powi(attempt as i32 - 1);
+                let now = self.clock.now();
+                self.clock.sleep_until(Seconds(now.0 + backoff));
+            }
+            match self.read_once() {
+                Ok(()) => {
+                    self.last_failure = last;
+                    return Ok((attempt, last));
+                }
+                Err(f) => {
+                    self.stats.failed_transfers += 1;
+                    // Whatever went wrong, the chip may have reset: write
+                    // and verify its configuration before the next read.
+                    self.configured = false;
+                    self.adc.invalidate();
+                    self.last_failure = Some(f);
+                    last = Some(f);
+                }
+            }
+        }
+        Err((last.unwrap_or(ReadFailure::Driver), self.cfg.retries + 1))
+    }
+
+    fn read_once(&mut self) -> Result<(), ReadFailure> {
+        let fail = |e: Error<I2C::Error>| ReadFailure::from_error(&e);
+        if !self.configured {
+            self.adc
+                .set_cycle_timer(CycleTimer::Disabled)
+                .map_err(fail)?;
+            self.adc.configure(&self.sequence).map_err(fail)?;
+            self.configured = true;
+            self.stats.configurations += 1;
+        }
+        read_conversions(
+            &mut self.adc,
+            self.voltage,
+            self.current,
+            self.oversample,
+            &mut self.conversions,
+        )
+        .map_err(fail)
+    }
+}
+
+/// Reads `n` sequence conversions into `out` as (voltage, current) code
+/// pairs: the configured sequence must contain both channels.
+pub fn read_conversions<I2C: I2c>(
+    adc: &mut Ad7997<I2C>,
+    voltage: Channel,
+    current: Channel,
+    n: usize,
+    out: &mut Vec<RawCounts>,
+) -> Result<(), Error<I2C::Error>> {
+    out.clear();
+    let mut readings = [Reading::default(); MAX_SEQUENCE];
+    for _ in 0..n {
+        let k = adc.convert_sequence(&mut readings)?;
+        let code = |ch: Channel| {
+            readings[..k]
+                .iter()
+                .find(|r| r.channel == ch)
+                .map(|r| r.code)
+        };
+        match (code(voltage), code(current)) {
+            (Some(voltage), Some(current)) => out.push(RawCounts { voltage, current }),
+            _ => return Err(Error::NotConfigured),
+        }
+    }
+    Ok(())
+}
+
+/// A sampler running on its own thread.
+#[derive(Debug)]
+pub struct SamplerHandle<I2C, C> {
+    stop: Arc<AtomicBool>,
+    dropped: Arc<AtomicU64>,
+    thread: Option<JoinHandle<Sampler<I2C, C>>>,
+}
+
+/// Longest the thread sleeps between looks at the stop flag.
+const STOP_POLL_S: f64 = 0.05;
+
+/// Runs `sampler` on a new OS thread, sending its events to the returned
+/// receiver (async `recv().await`, or `blocking_recv()` outside a runtime).
+///
+/// The sampler never waits for the consumer: its timing matters more than
+/// any one event, so when `capacity` events are queued, new ones are dropped
+/// and counted ([`SamplerHandle::dropped`]). The thread ends when the handle
+/// is stopped or dropped, or the receiver is dropped.
+pub fn spawn<I2C, C>(
+    sampler: Sampler<I2C, C>,
+    capacity: usize,
+) -> std::io::Result<(SamplerHandle<I2C, C>, mpsc::Receiver<SamplerEvent>)>
+where
+    I2C: I2c + Send + 'static,
+    C: Clock + 'static,
+{
+    let (tx, rx) = mpsc::channel(capacity.max(1));
+    let stop = Arc::new(AtomicBool::new(false));
+    let dropped = Arc::new(AtomicU64::new(0));
+    let (stop_t, dropped_t) = (stop.clone(), dropped.clone());
+    let thread = std::thread::Builder::new()
+        .name("socpilot-sampler".into())
+        .spawn(move || {
+            let mut s = sampler;
+            loop {
+                // Wait in slices so a stop is seen within STOP_POLL_S, even
+                // during a long reconnect backoff.
+                loop {
+                    if stop_t.load(Ordering::Relaxed) {
+                        return s;
+                    }
+                    let (now, due) = (s.clock.now(), s.next_at);
+                    if now.0 >= due.0 {
+                        break;
+                    }
+                    s.clock.sleep_until(Seconds(due.0.min(now.0 + STOP_POLL_S)));
+                }
+                for event in s.step() {
+                    match tx.try_send(event) {
+                        Ok(()) => {}
+                        Err(mpsc::error::TrySendError::Full(_)) => {
+                            if dropped_t.fetch_add(1, Ordering::Relaxed) % 1000 == 0 {
+                                tracing::warn!("sampler consumer too slow: events dropped");
+                            }
+                        }
+                        Err(mpsc::error::TrySendError::Closed(_)) => return s,
+                    }
+                }
+            }
+        })?;
+    Ok((
+        SamplerHandle {
+            stop,
+            dropped,
+            thread: Some(thread),
+        },
+        rx,
+    ))
+}
+
+impl<I2C, C> SamplerHandle<I2C, C> {
+    /// Events dropped because the receiver was full.
+    pub fn dropped(&self) -> u64 {
+        self.dropped.load(Ordering::Relaxed)
+    }
+
+    /// Stops the thread and returns the sampler (and with it the bus);
+    /// `None` if the thread panicked.
+    pub fn stop(mut self) -> Option<Sampler<I2C, C>> {
+        self.stop.store(true, Ordering::Relaxed);
+        self.thread.take().and_then(|t| t.join().ok())
+    }
+}
+
+impl<I2C, C> Drop for SamplerHandle<I2C, C> {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    //! The policy on embedded-hal-mock: exact transactions, bytes from the
+    //! datasheet. Fault behaviour on the simulated chip is in
+    //! tests/sampler.rs.
+
+    use super::*;
+    use crate::hw::clock::ManualClock;
+    use embedded_hal::i2c::NoAcknowledgeSource;
+    use embedded_hal_mock::eh1::i2c::{Mock, Transaction as T};
+
+    const A: u8 = 0x21;
+
+    fn init() -> Vec<T> {
+        vec![
+            // Cycle timer (register 3) off; configuration (register 2)
+            // VIN1 + VIN2 + FLTR = 0x0038, read back.
+            T::write(A, vec![0x03, 0x00]),
+            T::write(A, vec![0x02, 0x00, 0x38]),
+            T::write_read(A, vec![0x02], vec![0x00, 0x38]),
+        ]
+    }
+
+    // VIN1 code 700 (0x0AF0), VIN2 code 512 (0x1800).
+    fn good() -> T {
+        T::write_read(A, vec![0x70], vec![0x0A, 0xF0, 0x18, 0x00])
+    }
+
+    fn adc() -> AdcConfig {
+        AdcConfig {
+            oversample: 1,
+            ..AdcConfig::default()
+        }
+    }
+
+    #[test]
+    fn configures_once_then_reads_at_the_rate() {
+        let mut tx = init();
+        tx.extend([good(), good(), good()]);
+        let clock = Arc::new(ManualClock::new(10.0));
+        let mut s = Sampler::new(
+            Mock::new(&tx),
+            &adc(),
+            &SamplingConfig::default(),
+            4,
+            clock.clone(),
+        )
+        .unwrap();
+        let mut times = vec![];
+        for _ in 0..3 {
+            let ev = s.step();
+            assert_eq!(ev.len(), 1);
+            let SamplerEvent::Sample {
+                sample,
+                retries: 0,
+                last_failure: None,
+            } = ev[0]
+            else {
+                panic!("{ev:?}")
+            };
+            assert!(sample.is_usable(), "{sample:?}");
+            assert_eq!(
+                sample.raw,
+                Some(RawCounts {
+                    voltage: 700,
+                    current: 512
+                })
+            );
+            times.push(sample.t.0);
+        }
+        for (t, expected) in times.iter().zip([10.0, 10.01, 10.02]) {
+            assert!((t - expected).abs() < 1e-9, "{times:?}");
+        }
+        assert_eq!(s.stats().configurations, 1);
+        s.release().done();
+    }
+
+    #[test]
+    fn a_failed_transfer_is_retried_after_reconfiguring() {
+        let nack = ErrorKind::NoAcknowledge(NoAcknowledgeSource::Address);
+        let mut tx = init();
+        tx.push(T::write_read(A, vec![0x70], vec![0; 4]).with_error(nack));
+        tx.extend(init());
+        tx.push(good());
+        let clock = Arc::new(ManualClock::new(0.0));
+        let mut s = Sampler::new(
+            Mock::new(&tx),
+            &adc(),
+            &SamplingConfig::default(),
+            4,
+            clock.clone(),
+        )
+        .unwrap();
+        let ev = s.step();
+        let SamplerEvent::Sample {
+            sample,
+            retries,
+            last_failure,
+        } = ev[0]
+        else {
+            panic!("{ev:?}")
+        };
+        assert!(sample.is_usable());
+        assert_eq!(retries, 1);
+        assert_eq!(last_failure, Some(ReadFailure::Bus(nack)));
+        assert!(last_failure.unwrap().is_missing_device());
+        // The retry waited retry_backoff_us.
+        assert!((clock.now().0 - 200e-6).abs() < 1e-12);
+        assert_eq!(s.stats().configurations, 2);
+        s.release().done();
+    }
+
+    #[test]
+    fn all_attempts_failing_gives_an_invalid_sample() {
+        // Three attempts, each failing at the first transfer (the cycle
+        // timer write of the re-initialisation).
+        let tx = vec![
+            T::write(A, vec![0x03, 0x00]).with_error(ErrorKind::Bus),
+            T::write(A, vec![0x03, 0x00]).with_error(ErrorKind::Bus),
+            T::write(A, vec![0x03, 0x00]).with_error(ErrorKind::Bus),
+        ];
+        let clock = Arc::new(ManualClock::new(0.0));
+        let mut s =
+            Sampler::new(Mock::new(&tx), &adc(), &SamplingConfig::default(), 4, clock).unwrap();
+        let ev = s.step();
+        let SamplerEvent::Sample {
+            sample,
+            retries,
+            last_failure,
+        } = ev[0]
+        else {
+            panic!("{ev:?}")
+        };
+        assert_eq!(sample.validity, Err(InvalidReason::BusError));
+        assert!(!sample.is_usable());
+        assert_eq!(retries, 2);
+        assert_eq!(last_failure, Some(ReadFailure::Bus(ErrorKind::Bus)));
+        s.release().done();
+    }
+
+    #[test]
+    fn config_validation_bounds_the_backoff() {
+        let ok = SamplingConfig {
+            rate_hz: 512.0,
+            ..SamplingConfig::default()
+        };
+        ok.validate().unwrap();
+        let slow_retries = SamplingConfig {
+            rate_hz: 512.0,
+            retry_backoff_us: 1000,
+            ..SamplingConfig::default()
+        };
+        assert_eq!(slow_retries.validate().unwrap_err().key, "retry_backoff_us");
+        let too_fast = SamplingConfig {
+            rate_hz: 1000.0,
+            ..SamplingConfig::default()
+        };
+        assert_eq!(too_fast.validate().unwrap_err().key, "rate_hz");
+        let stale_too_soon = SamplingConfig {
+            rate_hz: 10.0,
+            stale_after_ms: 150,
+            ..SamplingConfig::default()
+        };
+        assert_eq!(stale_too_soon.validate().unwrap_err().key, "stale_after_ms");
+        let backwards = SamplingConfig {
+            reconnect_min_ms: 500,
+            reconnect_max_ms: 100,
+            ..SamplingConfig::default()
+        };
+        assert_eq!(backwards.validate().unwrap_err().key, "reconnect_max_ms");
+    }
+}
