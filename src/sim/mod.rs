@@ -1,4 +1,5 @@
 //! The simulated world. So far: the sensors through which socpilot sees a
-//! simulated pack.
+//! simulated pack, and a simulated AD7997 that presents them on an I2C bus.
 
+pub mod ad7997;
 pub mod sensors;

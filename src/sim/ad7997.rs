@@ -1,0 +1,671 @@
+//! A simulated AD7997 on a simulated pack: an [`embedded_hal::i2c::I2c`]
+//! that answers the driver's transactions as the chip does, so the driver,
+//! front-end and sampler run on it unchanged.
+//!
+//! The analog side is a [`SimPack`] (the Chen–Rincón-Mora model under a
+//! load) seen through a [`SensorModel`] (divider, hall sensor, their gain,
+//! offset and noise errors, 10-bit quantisation). Time comes from the
+//! [`Clock`] the sampler also uses, so in virtual time the pack discharges
+//! exactly as fast as the sampler samples.
+//!
+//! Faults are injected through the [`SimControl`] handle while the sampler
+//! owns the chip on its thread: no acknowledge, a bus error, a stuck code,
+//! a wrong channel id, a corrupted byte, a power cycle.
+//!
+//! Modelled: the address-pointer byte with command bits (single channel,
+//! sequence), the configuration, cycle timer, alert status, limit and
+//! hysteresis registers, alert flagging for CH1–CH4 (without hysteresis on
+//! release), command mode ending at STOP. Not modelled: modes 1 and 3
+//! (CONVST pin, cycle timer conversions), BUSY timing, clock stretching.
+//! The power-up configuration is taken as 0x0000 (ALERT/BUSY disabled, as
+//! the datasheet says; channel enables unverified), which is why the driver
+//! always writes it.
+
+use std::sync::{Arc, Mutex, MutexGuard};
+
+use embedded_hal::i2c::{ErrorKind, ErrorType, I2c, NoAcknowledgeSource, Operation};
+use rand::SeedableRng;
+use rand::rngs::StdRng;
+
+use crate::battery::model::{Mismatch, PackModel, PackState};
+use crate::battery::profile::Profile;
+use crate::hw::AdcConfig;
+use crate::hw::ad7997::Channel;
+use crate::hw::clock::Clock;
+use crate::sim::sensors::SensorModel;
+use crate::units::{Amps, Seconds, Volts};
+
+/// The load on a simulated pack: amps (positive discharging) at a time.
+pub type Load = Box<dyn FnMut(f64) -> f64 + Send>;
+
+/// Longest step of the pack model between two conversions; its parameters
+/// depend on SOC, so a long gap is integrated in pieces.
+const MAX_PACK_STEP_S: f64 = 0.5;
+
+/// A pack under a load, advanced in time on demand.
+pub struct SimPack {
+    model: PackModel,
+    state: PackState,
+    load: Load,
+    t: f64,
+    amps: f64,
+}
+
+impl std::fmt::Debug for SimPack {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("SimPack")
+            .field("state", &self.state)
+            .field("t", &self.t)
+            .field("amps", &self.amps)
+            .finish_non_exhaustive()
+    }
+}
+
+/// The pack's true state at one instant.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PackTruth {
+    /// When.
+    pub t: Seconds,
+    /// Terminal voltage.
+    pub volts: Volts,
+    /// Load current, positive discharging.
+    pub amps: Amps,
+    /// State of charge as a fraction.
+    pub soc: f64,
+}
+
+impl SimPack {
+    /// The pack of `profile`, differing from it by `mismatch`, rested at
+    /// `soc` (a fraction) at time `t0`, under `load`.
+    pub fn new(profile: &Profile, mismatch: Mismatch, soc: f64, t0: Seconds, load: Load) -> Self {
+        let mut pack = Self {
+            model: PackModel::new(profile, mismatch),
+            state: PackState::rested(soc),
+            load,
+            t: if t0.0.is_finite() { t0.0 } else { 0.0 },
+            amps: 0.0,
+        };
+        pack.amps = (pack.load)(pack.t);
+        pack
+    }
+
+    /// Integrates the pack up to `t` and returns its state there.
+    pub fn advance_to(&mut self, t: Seconds) -> PackTruth {
+        while t.0.is_finite() && t.0 > self.t {
+            let dt = (t.0 - self.t).min(MAX_PACK_STEP_S);
+            self.state.step(&self.model, self.amps, dt);
+            // Land on `t` exactly, so the truth's time equals the clock's.
+            self.t = if dt < MAX_PACK_STEP_S {
+                t.0
+            } else {
+                self.t + dt
+            };
+            let amps = (self.load)(self.t);
+            self.amps = if amps.is_finite() { amps } else { 0.0 };
+        }
+        self.truth()
+    }
+
+    /// The state at the last time advanced to.
+    pub fn truth(&self) -> PackTruth {
+        PackTruth {
+            t: Seconds(self.t),
+            volts: Volts(self.state.terminal_voltage(&self.model, self.amps)),
+            amps: Amps(self.amps),
+            soc: self.state.soc,
+        }
+    }
+}
+
+/// A fault the simulated chip can be made to show.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Fault {
+    /// Nobody acknowledges the address (unplugged, unpowered).
+    NoAcknowledge,
+    /// The transfer fails with a bus error (noise, a stuck SDA).
+    BusError,
+    /// Every conversion of `channel` returns `code`.
+    StuckCode { channel: Channel, code: u16 },
+    /// Result words name the next channel up (VIN8 wraps to VIN1): what a
+    /// floating CONVST pin does to command-mode reads.
+    WrongChannelId,
+    /// Byte `index` of each read is XORed with `xor`.
+    CorruptByte { index: usize, xor: u8 },
+    /// The chip loses power once and comes back with its power-up
+    /// registers (one transaction's worth; the count is ignored).
+    PowerCycle,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct ActiveFault {
+    fault: Fault,
+    /// Transactions left; `None` until cleared.
+    remaining: Option<u32>,
+}
+
+/// Counters of what the chip has seen.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct SimStats {
+    /// Transactions addressed to the chip, failed ones included.
+    pub transactions: u64,
+    /// Channel conversions performed.
+    pub conversions: u64,
+    /// Writes to the configuration register.
+    pub config_writes: u64,
+    /// Injected power cycles that took effect.
+    pub power_cycles: u64,
+}
+
+#[derive(Debug)]
+struct Shared {
+    pack: SimPack,
+    faults: Vec<ActiveFault>,
+    stats: SimStats,
+    last_truth: Option<PackTruth>,
+}
+
+/// The test's and the simulator's handle on a chip owned by someone else:
+/// inject faults, read the pack's truth.
+#[derive(Debug, Clone)]
+pub struct SimControl {
+    shared: Arc<Mutex<Shared>>,
+}
+
+fn lock(m: &Mutex<Shared>) -> MutexGuard<'_, Shared> {
+    // A panic elsewhere must not take the simulated chip down with it.
+    m.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+impl SimControl {
+    /// Makes the chip show `fault` for the next `transactions` transactions
+    /// (`None`: until [`Self::clear_faults`]).
+    pub fn inject(&self, fault: Fault, transactions: Option<u32>) {
+        lock(&self.shared).faults.push(ActiveFault {
+            fault,
+            remaining: transactions,
+        });
+    }
+
+    /// Removes every fault.
+    pub fn clear_faults(&self) {
+        lock(&self.shared).faults.clear();
+    }
+
+    /// The pack's state at the chip's latest conversion (or at the start).
+    pub fn truth(&self) -> PackTruth {
+        let s = lock(&self.shared);
+        s.last_truth.unwrap_or_else(|| s.pack.truth())
+    }
+
+    /// What the chip has seen so far.
+    pub fn stats(&self) -> SimStats {
+        lock(&self.shared).stats
+    }
+}
+
+/// The chip's registers, as after power-up.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct Registers {
+    pointer: u8,
+    config: u16,
+    cycle_timer: u8,
+    alert_status: u8,
+    low: [u16; 4],
+    high: [u16; 4],
+    hysteresis: [u16; 4],
+    result: u16,
+}
+
+impl Registers {
+    fn power_up() -> Self {
+        Self {
+            pointer: 0,
+            config: 0x0000,
+            cycle_timer: 0,
+            alert_status: 0,
+            // Datasheet: DATA_HIGH full scale, DATA_LOW zero, hysteresis 2
+            // LSBs on the AD7997; 10-bit values sit at bits 11..2.
+            low: [0; 4],
+            high: [0x0FFC; 4],
+            hysteresis: [2 << 2; 4],
+            result: 0,
+        }
+    }
+}
+
+/// What the command bits of the last pointer byte asked for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Command {
+    None,
+    Single(Channel),
+    Sequence { next: usize },
+}
+
+/// The simulated AD7997.
+#[derive(Debug)]
+pub struct SimAd7997<C> {
+    address: u8,
+    voltage: Channel,
+    current: Channel,
+    sensors: SensorModel,
+    clock: C,
+    rng: StdRng,
+    regs: Registers,
+    command: Command,
+    shared: Arc<Mutex<Shared>>,
+}
+
+/// A sensor chain with the nominal values of `adc` (reference, divider,
+/// sensitivity at the sensor's actual supply, zero) and the errors
+/// (gains, offset, noise) of `errors`, so a front-end configured from `adc`
+/// reads it as the real installation would.
+pub fn sensor_chain(adc: &AdcConfig, errors: &SensorModel) -> SensorModel {
+    let c = &adc.current;
+    let supply = if c.ratiometric {
+        adc.reference_v
+    } else {
+        c.supply_v
+    };
+    let sign = if c.invert { -1.0 } else { 1.0 };
+    SensorModel {
+        reference_v: adc.reference_v,
+        bits: 10,
+        divider_ratio: adc.voltage.divider_ratio,
+        sensitivity_v_per_a: sign * c.sensitivity_mv_per_a / 1000.0 * supply / c.rated_supply_v,
+        zero_fraction: c.zero_fraction * supply / adc.reference_v,
+        oversample: adc.oversample,
+        ..errors.clone()
+    }
+}
+
+impl<C: Clock> SimAd7997<C> {
+    /// A chip at `adc.address` with the pack on `adc.voltage_channel` and
+    /// the sensor on `adc.current_channel`, read through `sensors`
+    /// (see [`sensor_chain`]); `seed` fixes the noise. Channels out of
+    /// range fall back to VIN1 and VIN2.
+    pub fn new(
+        adc: &AdcConfig,
+        sensors: SensorModel,
+        pack: SimPack,
+        clock: C,
+        seed: u64,
+    ) -> (Self, SimControl) {
+        let shared = Arc::new(Mutex::new(Shared {
+            pack,
+            faults: Vec::new(),
+            stats: SimStats::default(),
+            last_truth: None,
+        }));
+        let chip = Self {
+            address: adc.address,
+            voltage: adc.voltage_input().unwrap_or(Channel::Vin1),
+            current: adc.current_input().unwrap_or(Channel::Vin2),
+            sensors,
+            clock,
+            rng: StdRng::seed_from_u64(seed),
+            regs: Registers::power_up(),
+            command: Command::None,
+            shared: shared.clone(),
+        };
+        (chip, SimControl { shared })
+    }
+
+    fn enabled(&self) -> impl Iterator<Item = Channel> + '_ {
+        Channel::ALL
+            .into_iter()
+            .filter(|c| self.regs.config & (1 << (4 + c.index())) != 0)
+    }
+
+    fn convert(&mut self, ch: Channel, truth: &PackTruth, faults: &[ActiveFault]) -> u16 {
+        let mut code = if ch == self.voltage {
+            self.sensors.voltage_code(truth.volts.0, &mut self.rng)
+        } else if ch == self.current {
+            self.sensors.current_code(truth.amps.0, &mut self.rng)
+        } else {
+            0
+        };
+        let mut id = ch.index();
+        for f in faults {
+            match f.fault {
+                Fault::StuckCode { channel, code: c } if channel == ch => code = c.min(1023),
+                Fault::WrongChannelId => id = (id + 1) % 8,
+                _ => {}
+            }
+        }
+        if let Some(i) = (ch.index() < 4).then_some(ch.index() as usize) {
+            let shifted = code << 2;
+            if shifted < self.regs.low[i] {
+                self.regs.alert_status |= 1 << (2 * i);
+            }
+            if shifted > self.regs.high[i] {
+                self.regs.alert_status |= 1 << (2 * i + 1);
+            }
+        }
+        let alert = if self.regs.alert_status != 0 {
+            0x8000
+        } else {
+            0
+        };
+        let word = alert | u16::from(id) << 12 | code << 2;
+        self.regs.result = word;
+        word
+    }
+
+    fn handle_write(&mut self, bytes: &[u8], stats: &mut SimStats) {
+        let Some((&pointer, data)) = bytes.split_first() else {
+            return;
+        };
+        self.regs.pointer = pointer & 0x0F;
+        self.command = match pointer >> 4 {
+            0b0111 => Command::Sequence { next: 0 },
+            c @ 0b1000..=0b1111 => {
+                Command::Single(Channel::from_index(c - 0b1000).unwrap_or(Channel::Vin1))
+            }
+            _ => Command::None,
+        };
+        let word = (data.len() >= 2).then(|| u16::from_be_bytes([data[0], data[1]]));
+        match (self.regs.pointer, data.first(), word) {
+            (0x2, _, Some(w)) => {
+                stats.config_writes += 1;
+                let mut w = w & 0x0FFF;
+                if w & 0b110 == 0b110 {
+                    // ALERT EN and BUSY/ALERT together reset the alerts and
+                    // read back as ALERT.
+                    self.regs.alert_status = 0;
+                    w &= !0b010;
+                }
+                self.regs.config = w;
+            }
+            (0x1, Some(&b), _) => self.regs.alert_status &= !b,
+            (0x3, Some(&b), _) => self.regs.cycle_timer = b & 0b111,
+            (p @ 0x4..=0xF, _, Some(w)) => {
+                let (ch, which) = (usize::from((p - 4) / 3), (p - 4) % 3);
+                let w = w & 0x0FFF;
+                match which {
+                    0 => self.regs.low[ch] = w,
+                    1 => self.regs.high[ch] = w,
+                    _ => self.regs.hysteresis[ch] = w,
+                }
+            }
+            _ => {}
+        }
+    }
+
+    fn handle_read(
+        &mut self,
+        buf: &mut [u8],
+        truth: &PackTruth,
+        faults: &[ActiveFault],
+        stats: &mut SimStats,
+    ) {
+        let p = self.regs.pointer;
+        match p {
+            0x0 => {
+                for pair in buf.chunks_mut(2) {
+                    let word = match self.command {
+                        Command::None => self.regs.result,
+                        Command::Single(ch) => {
+                            stats.conversions += 1;
+                            self.convert(ch, truth, faults)
+                        }
+                        Command::Sequence { next } => {
+                            let seq: Vec<Channel> = self.enabled().collect();
+                            if seq.is_empty() {
+                                0
+                            } else {
+                                stats.conversions += 1;
+                                self.command = Command::Sequence { next: next + 1 };
+                                self.convert(seq[next % seq.len()], truth, faults)
+                            }
+                        }
+                    };
+                    let bytes = word.to_be_bytes();
+                    pair.copy_from_slice(&bytes[..pair.len()]);
+                }
+            }
+            _ => {
+                let value: u16 = match p {
+                    0x1 => u16::from(self.regs.alert_status) << 8,
+                    0x2 => self.regs.config,
+                    0x3 => u16::from(self.regs.cycle_timer) << 8,
+                    _ => {
+                        let (ch, which) = (usize::from((p - 4) / 3), (p - 4) % 3);
+                        match which {
+                            0 => self.regs.low[ch],
+                            1 => self.regs.high[ch],
+                            _ => self.regs.hysteresis[ch],
+                        }
+                    }
+                };
+                // 8-bit registers are one byte, 16-bit ones two, big-endian;
+                // further bytes read as zero.
+                let bytes = value.to_be_bytes();
+                let width = if matches!(p, 0x1 | 0x3) { 1 } else { 2 };
+                for (i, b) in buf.iter_mut().enumerate() {
+                    *b = if i < width { bytes[i] } else { 0 };
+                }
+            }
+        }
+    }
+}
+
+impl<C> ErrorType for SimAd7997<C> {
+    type Error = ErrorKind;
+}
+
+impl<C: Clock> I2c for SimAd7997<C> {
+    fn transaction(
+        &mut self,
+        address: u8,
+        operations: &mut [Operation<'_>],
+    ) -> Result<(), Self::Error> {
+        if address != self.address {
+            return Err(ErrorKind::NoAcknowledge(NoAcknowledgeSource::Address));
+        }
+        let shared = self.shared.clone();
+        let mut guard = lock(&shared);
+        let s = &mut *guard;
+        s.stats.transactions += 1;
+        let faults: Vec<ActiveFault> = s.faults.clone();
+        for f in &mut s.faults {
+            if let Some(n) = &mut f.remaining {
+                *n = n.saturating_sub(1);
+            }
+        }
+        s.faults
+            .retain(|f| f.remaining != Some(0) && f.fault != Fault::PowerCycle);
+        if faults.iter().any(|f| f.fault == Fault::PowerCycle) {
+            s.stats.power_cycles += 1;
+            self.regs = Registers::power_up();
+            self.command = Command::None;
+        }
+        if faults.iter().any(|f| f.fault == Fault::NoAcknowledge) {
+            return Err(ErrorKind::NoAcknowledge(NoAcknowledgeSource::Address));
+        }
+        if faults.iter().any(|f| f.fault == Fault::BusError) {
+            return Err(ErrorKind::Bus);
+        }
+        let truth = s.pack.advance_to(self.clock.now());
+        s.last_truth = Some(truth);
+        let mut read_index = 0usize;
+        for op in operations.iter_mut() {
+            match op {
+                Operation::Write(bytes) => self.handle_write(bytes, &mut s.stats),
+                Operation::Read(buf) => {
+                    self.handle_read(buf, &truth, &faults, &mut s.stats);
+                    for f in &faults {
+                        if let Fault::CorruptByte { index, xor } = f.fault
+                            && let Some(b) =
+                                index.checked_sub(read_index).and_then(|i| buf.get_mut(i))
+                        {
+                            *b ^= xor;
+                        }
+                    }
+                    read_index += buf.len();
+                }
+            }
+        }
+        // Command mode ends with the STOP.
+        self.command = Command::None;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::hw::ad7997::{Ad7997, ChannelSet, Configuration, Error};
+    use crate::hw::clock::ManualClock;
+
+    fn chip(errors: &SensorModel) -> (SimAd7997<Arc<ManualClock>>, SimControl, Arc<ManualClock>) {
+        let clock = Arc::new(ManualClock::new(0.0));
+        let adc = AdcConfig::default();
+        let profile = Profile::builtin("zippy-5000-4s").unwrap();
+        let pack = SimPack::new(
+            &profile,
+            Mismatch::NONE,
+            1.0,
+            Seconds(0.0),
+            Box::new(|_| 10.0),
+        );
+        let (chip, ctl) = SimAd7997::new(&adc, sensor_chain(&adc, errors), pack, clock.clone(), 7);
+        (chip, ctl, clock)
+    }
+
+    fn quiet() -> SensorModel {
+        SensorModel {
+            current_noise_a: 0.0,
+            voltage_noise_v: 0.0,
+            ..SensorModel::ideal()
+        }
+    }
+
+    fn vin12() -> Configuration {
+        Configuration {
+            channels: ChannelSet::empty().with(Channel::Vin1).with(Channel::Vin2),
+            i2c_filter: true,
+            ..Configuration::default()
+        }
+    }
+
+    #[test]
+    fn answers_like_the_datasheet_byte_for_byte() {
+        let (mut c, _, _) = chip(&quiet());
+        // Power-up configuration reads 0x0000; a write reads back.
+        let mut b = [0u8; 2];
+        c.write_read(0x21, &[0x02], &mut b).unwrap();
+        assert_eq!(b, [0x00, 0x00]);
+        c.write(0x21, &[0x02, 0x00, 0x38]).unwrap();
+        c.write_read(0x21, &[0x02], &mut b).unwrap();
+        assert_eq!(b, [0x00, 0x38]);
+        // VIN1 carries 16.8 V - sag: quantised through the 1:4.7 divider on
+        // 5 V, VIN2 10 A on 40 mV/A around 2.5 V: code floor((2.5 + 0.4) /
+        // 5 * 1024) = 593 = 0x251, word 0x1000 | 0x251 << 2 = 0x1944.
+        c.write_read(0x21, &[0x90], &mut b).unwrap();
+        assert_eq!(b, [0x19, 0x44]);
+        let mut seq = [0u8; 4];
+        c.write_read(0x21, &[0x70], &mut seq).unwrap();
+        assert_eq!(seq[0] >> 4, 0x0, "VIN1 first");
+        assert_eq!(&seq[2..], &[0x19, 0x44]);
+        // Nobody at another address.
+        assert!(matches!(
+            c.write(0x22, &[0x00]),
+            Err(ErrorKind::NoAcknowledge(_))
+        ));
+    }
+
+    #[test]
+    fn the_driver_runs_on_it_and_each_fault_shows() {
+        let (c, ctl, _) = chip(&quiet());
+        let mut adc = Ad7997::new(c, 0x21);
+        adc.configure(&vin12()).unwrap();
+        assert_eq!(adc.convert(Channel::Vin2).unwrap().code, 593);
+
+        ctl.inject(Fault::NoAcknowledge, Some(1));
+        assert!(matches!(
+            adc.convert(Channel::Vin2),
+            Err(Error::I2c(ErrorKind::NoAcknowledge(_)))
+        ));
+        assert!(adc.convert(Channel::Vin2).is_ok(), "one transaction only");
+
+        ctl.inject(Fault::BusError, Some(1));
+        assert_eq!(adc.convert(Channel::Vin2), Err(Error::I2c(ErrorKind::Bus)));
+
+        ctl.inject(Fault::WrongChannelId, Some(1));
+        assert!(matches!(
+            adc.convert(Channel::Vin2),
+            Err(Error::ChannelMismatch {
+                expected: Channel::Vin2,
+                got: Channel::Vin3,
+                ..
+            })
+        ));
+
+        ctl.inject(
+            Fault::CorruptByte {
+                index: 1,
+                xor: 0x01,
+            },
+            Some(1),
+        );
+        assert!(matches!(adc.convert(Channel::Vin2), Err(Error::Decode(_))));
+        ctl.inject(
+            Fault::CorruptByte {
+                index: 0,
+                xor: 0x10,
+            },
+            Some(1),
+        );
+        assert!(matches!(
+            adc.convert(Channel::Vin2),
+            Err(Error::ChannelMismatch { .. })
+        ));
+
+        ctl.inject(
+            Fault::StuckCode {
+                channel: Channel::Vin2,
+                code: 1023,
+            },
+            None,
+        );
+        assert_eq!(adc.convert(Channel::Vin2).unwrap().code, 1023);
+        ctl.clear_faults();
+        assert_eq!(adc.convert(Channel::Vin2).unwrap().code, 593);
+
+        ctl.inject(Fault::PowerCycle, None);
+        let mut out = [adc.convert(Channel::Vin1).unwrap(); 2];
+        // The chip forgot its sequence: the second word is not VIN2.
+        assert!(adc.convert_sequence(&mut out).is_err());
+        adc.configure(&vin12()).unwrap();
+        assert_eq!(adc.convert_sequence(&mut out).unwrap(), 2);
+        assert_eq!(ctl.stats().power_cycles, 1);
+    }
+
+    #[test]
+    fn alerts_follow_the_limits() {
+        let (c, _, _) = chip(&quiet());
+        let mut adc = Ad7997::new(c, 0x21);
+        adc.set_limits(Channel::Vin2, 0, 500).unwrap();
+        let r = adc.convert(Channel::Vin2).unwrap();
+        assert!(r.alert);
+        assert!(adc.alert_status().unwrap().above_high(Channel::Vin2));
+        adc.clear_alert_status().unwrap();
+        assert!(!adc.alert_status().unwrap().any());
+    }
+
+    #[test]
+    fn the_pack_discharges_with_the_clock() {
+        let (mut c, ctl, clock) = chip(&quiet());
+        let mut b = [0u8; 2];
+        c.write_read(0x21, &[0x80], &mut b).unwrap();
+        let soc0 = ctl.truth().soc;
+        clock.advance(60.0);
+        c.write_read(0x21, &[0x80], &mut b).unwrap();
+        let t = ctl.truth();
+        assert_eq!(t.t, Seconds(60.0));
+        // 10 A for a minute out of 5 Ah: 1/30 of the charge.
+        let profile = Profile::builtin("zippy-5000-4s").unwrap();
+        let expected = 600.0 / profile.charge_capacity_c();
+        assert!((soc0 - t.soc - expected).abs() < 1e-9);
+    }
+}
