@@ -4,15 +4,29 @@
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
+use std::sync::Arc;
 
 use clap::{Parser, Subcommand};
 
+use crate::battery::model::Mismatch;
 use crate::battery::profile::Profile;
 use crate::bench::accuracy::{self, AccuracyConfig};
-use crate::config::{self, Config, ConfigError};
+use crate::config::{self, Config, ConfigError, Settings};
+use crate::hw::ad7997::{Ad7997, ChannelSet, Configuration, CycleTimer, PinMode};
+use crate::hw::clock::{Clock, MonotonicClock};
+use crate::hw::frontend::FrontEnd;
+use crate::hw::linux::LinuxI2c;
+use crate::hw::sampler::{ReadFailure, read_conversions};
+use crate::sample::RawCounts;
+use crate::sim::ad7997::{SimAd7997, SimPack, sensor_chain};
+use crate::sim::sensors::SensorModel;
+use crate::units::Seconds;
 
 /// sysexits' EX_CONFIG: the configuration is wrong.
 pub const EXIT_CONFIG: u8 = 78;
+
+/// sysexits' EX_UNAVAILABLE: the bus or the device is not there.
+pub const EXIT_UNAVAILABLE: u8 = 69;
 
 /// Battery-aware companion service: LiPo state of charge and kb(SOC) thrust
 /// compensation over MAVLink.
@@ -40,6 +54,24 @@ pub enum Command {
     Bench {
         #[command(subcommand)]
         which: BenchWhich,
+    },
+    /// Hardware bring-up: read the AD7997 once per second and print the raw
+    /// codes, pin voltages, pack volts and amps of its channels.
+    Probe {
+        /// The configuration file (its `[adc]` section); the built-in
+        /// defaults without one.
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Read a simulated AD7997 on a simulated discharging pack instead
+        /// of the bus.
+        #[arg(long)]
+        sim: bool,
+        /// Stop after this many readings (default: run until interrupted).
+        #[arg(long)]
+        count: Option<u64>,
+        /// Time between readings.
+        #[arg(long, default_value_t = 1000, value_parser = clap::value_parser!(u64).range(10..=3_600_000))]
+        interval_ms: u64,
     },
 }
 
@@ -87,6 +119,12 @@ pub fn run(cli: Cli) -> ExitCode {
                 json,
             } => bench_accuracy(seed, rate_hz, json),
         },
+        Command::Probe {
+            config,
+            sim,
+            count,
+            interval_ms,
+        } => probe(config.as_deref(), sim, count, interval_ms),
     }
 }
 
@@ -198,4 +236,165 @@ fn bench_accuracy(seed: u64, rate_hz: f64, json: bool) -> ExitCode {
         );
     }
     ExitCode::SUCCESS
+}
+
+fn probe(file: Option<&Path>, sim: bool, count: Option<u64>, interval_ms: u64) -> ExitCode {
+    let settings = match file {
+        Some(f) => match Config::load(f) {
+            Ok(s) => s,
+            Err(e) => return config_error(&e),
+        },
+        None => Config::defaults(),
+    };
+    let clock = Arc::new(MonotonicClock::new());
+    let adc = &settings.config.adc;
+    let plan = ProbePlan {
+        settings: &settings,
+        count,
+        interval_s: interval_ms as f64 / 1000.0,
+    };
+    if sim {
+        // A pack that differs from its profile, at 90 % and hovering at
+        // 12.5 A, read through the accuracy benchmark's sensor errors.
+        let pack = SimPack::new(
+            &settings.profile,
+            Mismatch::DEFAULT_TRUTH,
+            0.9,
+            clock.now(),
+            Box::new(|_| 12.5),
+        );
+        let chain = sensor_chain(adc, &SensorModel::benchmark());
+        let (chip, _control) = SimAd7997::new(adc, chain, pack, clock.clone(), 1);
+        plan.run(chip, "simulated", clock.as_ref())
+    } else {
+        match LinuxI2c::open(&adc.bus) {
+            Ok(bus) => plan.run(bus, "I2C", clock.as_ref()),
+            Err(e) => {
+                eprintln!("socpilot: {e}");
+                ExitCode::from(EXIT_UNAVAILABLE)
+            }
+        }
+    }
+}
+
+struct ProbePlan<'a> {
+    settings: &'a Settings,
+    count: Option<u64>,
+    interval_s: f64,
+}
+
+impl ProbePlan<'_> {
+    fn run<I2C>(&self, i2c: I2C, kind: &str, clock: &dyn Clock) -> ExitCode
+    where
+        I2C: embedded_hal::i2c::I2c,
+        I2C::Error: std::fmt::Debug,
+    {
+        let cfg = &self.settings.config.adc;
+        let (Ok(vch), Ok(ich)) = (cfg.voltage_input(), cfg.current_input()) else {
+            // Unreachable after validation; refuse rather than panic.
+            eprintln!("socpilot: adc.voltage_channel / adc.current_channel must be 1 to 8");
+            return ExitCode::from(EXIT_CONFIG);
+        };
+        let where_ = match kind {
+            "simulated" => format!("{:#04x} on a simulated bus", cfg.address),
+            _ => format!("{:#04x} on {}", cfg.address, cfg.bus.display()),
+        };
+        let fe = FrontEnd::new(cfg, self.settings.profile.cells());
+        let sequence = Configuration {
+            channels: ChannelSet::empty().with(vch).with(ich),
+            i2c_filter: cfg.i2c_filter,
+            pin: PinMode::Unused,
+            pin_active_high: false,
+        };
+        let mut out = std::io::stdout().lock();
+        let header = format!(
+            "AD7997 at {where_}: {vch} pack voltage (divider {}), {ich} current ({} mV/A, zero {} x supply), REFIN {} V, {} conversions per reading",
+            cfg.voltage.divider_ratio,
+            cfg.current.sensitivity_mv_per_a,
+            cfg.current.zero_fraction,
+            cfg.reference_v,
+            cfg.oversample,
+        );
+        if writeln!(out, "{header}").is_err() {
+            return ExitCode::FAILURE;
+        }
+        let mut adc = Ad7997::new(i2c, cfg.address);
+        let init = |adc: &mut Ad7997<I2C>| {
+            adc.set_cycle_timer(CycleTimer::Disabled)?;
+            adc.configure(&sequence)
+        };
+        if let Err(e) = init(&mut adc) {
+            let failure = ReadFailure::from_error(&e);
+            eprintln!("socpilot: AD7997 at {where_} does not answer: {e}");
+            if failure.is_missing_device() {
+                eprintln!(
+                    "socpilot: check power, wiring and the address: 0x20 with AS floating, 0x21/0x22 (AD7997-0) or 0x23/0x24 (AD7997-1) with AS to GND/VDD; CONVST must be tied low"
+                );
+            }
+            return ExitCode::from(EXIT_UNAVAILABLE);
+        }
+        if writeln!(
+            out,
+            "configuration register {:#06x} written and read back",
+            sequence.to_bits()
+        )
+        .is_err()
+        {
+            return ExitCode::FAILURE;
+        }
+        let start = clock.now();
+        let (mut good, mut configured) = (0u64, true);
+        let mut n = 0u64;
+        while self.count.is_none_or(|c| n < c) {
+            clock.sleep_until(Seconds(start.0 + n as f64 * self.interval_s));
+            let t = clock.now();
+            let mut read = || -> Result<Vec<RawCounts>, String> {
+                if !configured {
+                    init(&mut adc).map_err(|e| e.to_string())?;
+                    configured = true;
+                }
+                let mut codes = Vec::with_capacity(cfg.oversample as usize);
+                read_conversions(&mut adc, vch, ich, cfg.oversample as usize, &mut codes)
+                    .map_err(|e| e.to_string())?;
+                Ok(codes)
+            };
+            let line = match read() {
+                Ok(codes) => {
+                    good += 1;
+                    let s = fe.sample(Seconds(t.0 - start.0), &codes);
+                    let mean = |f: fn(&RawCounts) -> u16| {
+                        codes.iter().map(|c| f64::from(f(c))).sum::<f64>()
+                            / codes.len().max(1) as f64
+                    };
+                    let (cv, ci) = (mean(|c| c.voltage), mean(|c| c.current));
+                    let status = match s.validity {
+                        Ok(()) => "ok".to_string(),
+                        Err(reason) => format!("INVALID: {reason}"),
+                    };
+                    format!(
+                        "t={:8.3} s  {vch} code {cv:6.1} pin {:.4} V -> {:7.3} V pack  {ich} code {ci:6.1} pin {:.4} V -> {:8.3} A  {status}",
+                        s.t.0,
+                        fe.pin_volts(cv),
+                        s.volts.0,
+                        fe.pin_volts(ci),
+                        s.amps.0,
+                    )
+                }
+                Err(e) => {
+                    configured = false;
+                    adc.invalidate();
+                    format!("t={:8.3} s  read failed: {e}", t.0 - start.0)
+                }
+            };
+            if writeln!(out, "{line}").and_then(|()| out.flush()).is_err() {
+                return ExitCode::FAILURE;
+            }
+            n += 1;
+        }
+        if good > 0 || n == 0 {
+            ExitCode::SUCCESS
+        } else {
+            ExitCode::from(EXIT_UNAVAILABLE)
+        }
+    }
 }

@@ -7,14 +7,19 @@
 //!
 //! # Layout
 //! - [`units`], [`sample`], [`validate`]: small shared types.
-//! - [`hw`]: the AD7997 driver (embedded-hal 1.0).
+//! - [`hw`]: the AD7997 driver (embedded-hal 1.0), the analog front-end
+//!   (codes to volts and amps, plausibility), the sampler thread with its
+//!   retry / stale / recovery policy, and the Linux I2C bus.
 //! - [`battery`]: pure science — tables, pack profiles, the Chen–Rincón-Mora
 //!   pack model and the SOC estimator.
 //! - `control`: pure control — kb compensator, eq. 15 altitude PID, thrust
 //!   output modes.
 //! - [`pipeline`]: the one sans-IO step Sample → Estimate → kb → Command that
 //!   the daemon and the simulator both drive.
+//! - [`sim`]: the simulated world — sensor errors and a simulated AD7997 on
+//!   a simulated pack, with injectable bus faults.
 //! - [`config`]: the TOML configuration and its validation.
+//! - [`cli`]: the subcommands, among them `probe` for hardware bring-up.
 
 pub mod battery;
 pub mod bench;
