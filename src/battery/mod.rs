@@ -4,3 +4,4 @@ pub mod estimator;
 pub mod model;
 pub mod profile;
 pub mod table;
+pub mod thrust_curve;

@@ -6,6 +6,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::battery::table::{Monotonicity, Table};
+use crate::battery::thrust_curve::{CubicBSpline, ThrustCurveSpec};
 use crate::validate::{FieldError, check_below, check_positive, check_range};
 
 /// The profiles compiled into the binary, by name.
@@ -235,6 +236,50 @@ pub struct ProfileSpec {
     pub ocv: OcvSpec,
     pub kb: KbSpec,
     pub model: ModelSpec,
+    /// Thrust against SOC at a constant throttle (Table 1 form), where
+    /// measured.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub thrust_curve: Option<ThrustCurveSpec>,
+    /// The simulator's actuator on this pack.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub actuator: Option<ActuatorSpec>,
+}
+
+/// How the simulated actuator (the paper's motor, ESC and propeller) turns
+/// throttle and pack voltage into thrust and current on this pack. Static
+/// thrust is the bench map's thrust at the throttle's PWM, scaled by
+/// (V / reference_v)^thrust_exponent (thrust ∝ RPM², RPM ∝ duty·V for an
+/// exponent of 2); the current is thrust / (efficiency · V), the paper's
+/// observation that thrust ∝ electrical power (PAPER-NOTES.md section 3).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ActuatorSpec {
+    #[serde(default)]
+    pub source: Option<String>,
+    pub thrust_exponent: f64,
+    /// Pack voltage at which the bench PWM map holds.
+    pub reference_v: f64,
+    /// Grams of thrust per watt drawn.
+    pub efficiency_g_per_w: f64,
+}
+
+impl ActuatorSpec {
+    /// For a profile that does not say: the square law, with the MaxAmps
+    /// calibration's reference voltage per cell.
+    pub fn default_for(cells: u32) -> Self {
+        Self {
+            source: None,
+            thrust_exponent: 2.0,
+            reference_v: 4.0125 * f64::from(cells),
+            efficiency_g_per_w: 5.2,
+        }
+    }
+
+    fn validate(&self) -> Result<(), FieldError> {
+        check_range("thrust_exponent", self.thrust_exponent, 0.5, 4.0)?;
+        check_positive("reference_v", self.reference_v)?;
+        check_range("efficiency_g_per_w", self.efficiency_g_per_w, 0.5, 30.0)
+    }
 }
 
 fn one_u32() -> u32 {
@@ -256,6 +301,8 @@ pub struct Profile {
     pub ocv: Table,
     /// SOC [%] → kb, continuous.
     pub kb: Table,
+    /// SOC [%] → thrust [g] at `spec.thrust_curve.throttle`, when known.
+    pub thrust_curve: Option<CubicBSpline>,
 }
 
 impl Profile {
@@ -315,6 +362,13 @@ impl Profile {
         let kb = Table::new(&kb_points, Monotonicity::Decreasing)
             .map_err(|e| FieldError::new("kb", e.to_string()))?;
         check_soc_span("kb", &kb)?;
+        let thrust_curve = match &spec.thrust_curve {
+            Some(c) => Some(c.validate().map_err(|e| e.within("thrust_curve"))?),
+            None => None,
+        };
+        if let Some(a) = &spec.actuator {
+            a.validate().map_err(|e| e.within("actuator"))?;
+        }
         if let Some((soc, v)) = kb.points().find(|&(_, v)| !(0.5..=3.0).contains(&v)) {
             return Err(FieldError::new(
                 "kb",
@@ -322,7 +376,12 @@ impl Profile {
             )
             .into());
         }
-        Ok(Self { spec, ocv, kb })
+        Ok(Self {
+            spec,
+            ocv,
+            kb,
+            thrust_curve,
+        })
     }
 
     /// A built-in profile by name.
@@ -371,6 +430,14 @@ impl Profile {
 
     pub fn cells(&self) -> u32 {
         self.spec.cells_series
+    }
+
+    /// The simulated actuator on this pack.
+    pub fn actuator(&self) -> ActuatorSpec {
+        self.spec
+            .actuator
+            .clone()
+            .unwrap_or_else(|| ActuatorSpec::default_for(self.cells()))
     }
 }
 
