@@ -71,7 +71,7 @@ impl ActuatorModel {
 
     /// Steady-state thrust in grams at `throttle` (0..1) on `volts`.
     pub fn static_thrust_g(&self, throttle: f64, volts: f64) -> f64 {
-        if !throttle.is_finite() || !(volts > 0.0) {
+        if !throttle.is_finite() || volts.is_nan() || volts <= 0.0 {
             return 0.0;
         }
         let bench = self.bench.thrust_g(Self::pwm_ms(throttle)).max(0.0);
@@ -81,7 +81,7 @@ impl ActuatorModel {
     /// Current drawn, amps, while producing `thrust_g` on `volts`: thrust is
     /// proportional to electrical power.
     pub fn current_a(&self, thrust_g: f64, volts: f64) -> f64 {
-        if !(volts > 1.0) || !(thrust_g > 0.0) {
+        if volts.is_nan() || volts <= 1.0 || thrust_g.is_nan() || thrust_g <= 0.0 {
             return 0.0;
         }
         thrust_g / (self.spec.efficiency_g_per_w * volts)
