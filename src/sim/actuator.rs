@@ -240,7 +240,7 @@ mod tests {
                 volts = pack.terminal_voltage(&model, amps);
                 amps = act.model().current_a(thrust, volts);
             }
-            if k % 64 == 0 {
+            if k.is_multiple_of(64) {
                 out.push((pack.soc * 100.0, thrust));
             }
             pack.step(&model, amps, dt);
