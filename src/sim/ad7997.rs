@@ -197,6 +197,12 @@ impl SimControl {
         s.last_truth.unwrap_or_else(|| s.pack.truth())
     }
 
+    /// Integrates the pack up to `t` and returns its state there: the
+    /// simulator's physics step, which sets the load the pack integrates.
+    pub fn advance_to(&self, t: Seconds) -> PackTruth {
+        lock(&self.shared).pack.advance_to(t)
+    }
+
     /// What the chip has seen so far.
     pub fn stats(&self) -> SimStats {
         lock(&self.shared).stats

@@ -4,3 +4,5 @@
 pub mod actuator;
 pub mod ad7997;
 pub mod sensors;
+pub mod vehicle;
+pub mod world;
