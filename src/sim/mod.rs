@@ -3,6 +3,7 @@
 
 pub mod actuator;
 pub mod ad7997;
+pub mod metrics;
 pub mod sensors;
 pub mod vehicle;
 pub mod world;

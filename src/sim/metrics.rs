@@ -1,0 +1,283 @@
+//! Figures of merit of a simulated run, computed as the run goes (no
+//! stored time series): the paper's bench thrust error (section 6), the
+//! altitude hold and step figures of the hover flight, and SOC error.
+
+use serde::Serialize;
+
+/// Max and RMS of a stream of errors.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct ErrorStats {
+    max_abs: f64,
+    sum_sq: f64,
+    n: u64,
+}
+
+impl ErrorStats {
+    pub fn add(&mut self, err: f64) {
+        if err.is_finite() {
+            self.max_abs = self.max_abs.max(err.abs());
+            self.sum_sq += err * err;
+            self.n += 1;
+        }
+    }
+
+    pub fn count(&self) -> u64 {
+        self.n
+    }
+
+    /// None before the first value.
+    pub fn max_abs(&self) -> Option<f64> {
+        (self.n > 0).then_some(self.max_abs)
+    }
+
+    pub fn rms(&self) -> Option<f64> {
+        (self.n > 0).then(|| (self.sum_sq / self.n as f64).sqrt())
+    }
+}
+
+/// The paper's bench metric: thrust sampled at 12 Hz, smoothed by an EMA
+/// with α = 0.001, e = RMS(EMA − T_ref) / T_ref × 100 %; and the plain RMS
+/// of the samples against T_ref.
+#[derive(Debug, Clone)]
+pub struct BenchThrustError {
+    reference_g: f64,
+    period_s: f64,
+    next_t: f64,
+    alpha: f64,
+    ema: Option<f64>,
+    smoothed: ErrorStats,
+    plain: ErrorStats,
+}
+
+impl BenchThrustError {
+    /// Sampling at `rate_hz` (the paper: 12 Hz) with EMA weight `alpha`.
+    pub fn new(reference_g: f64, rate_hz: f64, alpha: f64) -> Self {
+        Self {
+            reference_g,
+            period_s: 1.0 / rate_hz,
+            next_t: 0.0,
+            alpha,
+            ema: None,
+            smoothed: ErrorStats::default(),
+            plain: ErrorStats::default(),
+        }
+    }
+
+    /// The paper's settings: 12 Hz, α = 0.001.
+    pub fn paper(reference_g: f64) -> Self {
+        Self::new(reference_g, 12.0, 0.001)
+    }
+
+    /// Offers the thrust at time `t`; sampled at the logging rate.
+    pub fn observe(&mut self, t: f64, thrust_g: f64) {
+        if t + 1e-12 < self.next_t || !thrust_g.is_finite() {
+            return;
+        }
+        self.next_t += self.period_s;
+        if self.next_t <= t {
+            self.next_t = t + self.period_s;
+        }
+        let ema = match self.ema {
+            None => thrust_g,
+            Some(e) => e + self.alpha * (thrust_g - e),
+        };
+        self.ema = Some(ema);
+        self.smoothed.add((ema - self.reference_g) / self.reference_g * 100.0);
+        self.plain.add((thrust_g - self.reference_g) / self.reference_g * 100.0);
+    }
+
+    /// e of section 6, %.
+    pub fn ema_rms_pct(&self) -> Option<f64> {
+        self.smoothed.rms()
+    }
+
+    /// RMS of the raw samples against the reference, %.
+    pub fn plain_rms_pct(&self) -> Option<f64> {
+        self.plain.rms()
+    }
+
+    /// Largest |EMA − T_ref| / T_ref, %.
+    pub fn ema_max_pct(&self) -> Option<f64> {
+        self.smoothed.max_abs()
+    }
+}
+
+/// One set-point step's response.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct StepResponse {
+    pub at_s: f64,
+    pub from_m: f64,
+    pub to_m: f64,
+    /// Beyond the new set-point in the step's direction, m.
+    pub overshoot_m: f64,
+    /// Time until the error stays within the band, s (None: never did
+    /// within the window).
+    pub settling_s: Option<f64>,
+    /// ∫|e| dt over the window, m·s.
+    pub iae_m_s: f64,
+}
+
+/// Altitude-hold figures: error outside the windows after set-point steps,
+/// and each step's response inside its window.
+#[derive(Debug, Clone)]
+pub struct AltitudeMetrics {
+    window_s: f64,
+    band_m: f64,
+    hold: ErrorStats,
+    steps: Vec<StepResponse>,
+    current: Option<(StepResponse, f64)>,
+    setpoint: Option<f64>,
+    last_t: Option<f64>,
+}
+
+impl AltitudeMetrics {
+    /// Steps are judged over `window_s` after they happen; settled means
+    /// within `band_m` of the set-point to the end of the window.
+    pub fn new(window_s: f64, band_m: f64) -> Self {
+        Self {
+            window_s,
+            band_m,
+            hold: ErrorStats::default(),
+            steps: Vec::new(),
+            current: None,
+            setpoint: None,
+            last_t: None,
+        }
+    }
+
+    /// One sample of the true altitude against the set-point.
+    pub fn observe(&mut self, t: f64, setpoint_m: f64, altitude_m: f64) {
+        let dt = self.last_t.map_or(0.0, |l| (t - l).max(0.0));
+        self.last_t = Some(t);
+        if let Some(prev) = self.setpoint
+            && (setpoint_m - prev).abs() > 1e-9
+        {
+            self.finish_step();
+            self.current = Some((
+                StepResponse {
+                    at_s: t,
+                    from_m: prev,
+                    to_m: setpoint_m,
+                    overshoot_m: 0.0,
+                    settling_s: None,
+                    iae_m_s: 0.0,
+                },
+                t,
+            ));
+        }
+        self.setpoint = Some(setpoint_m);
+        let e = altitude_m - setpoint_m;
+        match &mut self.current {
+            Some((step, last_outside)) if t - step.at_s <= self.window_s => {
+                step.iae_m_s += e.abs() * dt;
+                let dir = (step.to_m - step.from_m).signum();
+                step.overshoot_m = step.overshoot_m.max(dir * e);
+                if e.abs() > self.band_m {
+                    *last_outside = t;
+                }
+            }
+            Some(_) => {
+                self.finish_step();
+                self.hold.add(e);
+            }
+            None => self.hold.add(e),
+        }
+    }
+
+    fn finish_step(&mut self) {
+        if let Some((mut step, last_outside)) = self.current.take() {
+            let settled_after = last_outside - step.at_s;
+            step.settling_s = (settled_after < self.window_s - 1e-9).then_some(settled_after);
+            self.steps.push(step);
+        }
+    }
+
+    /// Closes a step still in its window.
+    pub fn finish(&mut self) {
+        self.finish_step();
+    }
+
+    /// Error outside the step windows.
+    pub fn hold(&self) -> &ErrorStats {
+        &self.hold
+    }
+
+    pub fn steps(&self) -> &[StepResponse] {
+        &self.steps
+    }
+
+    /// Largest step IAE over the smallest: 1 means every step across the
+    /// discharge looked the same.
+    pub fn consistency(&self) -> Option<f64> {
+        let iaes: Vec<f64> = self.steps.iter().map(|s| s.iae_m_s).collect();
+        if iaes.len() < 2 {
+            return None;
+        }
+        let max = iaes.iter().copied().fold(f64::MIN, f64::max);
+        let min = iaes.iter().copied().fold(f64::MAX, f64::min);
+        (min > 0.0).then(|| max / min)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bench_metric_samples_at_12_hz_and_smooths() {
+        let mut m = BenchThrustError::paper(1000.0);
+        // 1 % low everywhere: EMA and plain both 1 %.
+        let mut t = 0.0;
+        while t < 100.0 {
+            m.observe(t, 990.0);
+            t += 1.0 / 512.0;
+        }
+        assert!((m.plain_rms_pct().unwrap() - 1.0).abs() < 1e-9);
+        assert!((m.ema_rms_pct().unwrap() - 1.0).abs() < 1e-9);
+        // About 1200 samples in 100 s at 12 Hz.
+        assert!((1195..=1205).contains(&m.plain.count()), "{}", m.plain.count());
+    }
+
+    #[test]
+    fn noise_is_smoothed_by_the_ema_but_not_the_plain_rms() {
+        let mut m = BenchThrustError::paper(1000.0);
+        for k in 0..120_000 {
+            let t = f64::from(k) / 12.0;
+            let thrust = if k % 2 == 0 { 1050.0 } else { 950.0 };
+            m.observe(t, thrust);
+        }
+        assert!((m.plain_rms_pct().unwrap() - 5.0).abs() < 1e-9);
+        assert!(m.ema_rms_pct().unwrap() < 0.5);
+    }
+
+    #[test]
+    fn altitude_steps_are_measured_and_excluded_from_the_hold_error() {
+        let mut m = AltitudeMetrics::new(30.0, 0.1);
+        let dt = 0.01;
+        let mut t = 0.0;
+        // Hold at 5 m with a 0.05 m offset, then a step to 6 m answered by
+        // a first-order response with 5 s time constant and a 0.2 m bump.
+        while t < 60.0 {
+            m.observe(t, 5.0, 5.05);
+            t += dt;
+        }
+        let t_step = t;
+        while t < t_step + 60.0 {
+            let s = t - t_step;
+            let alt = 5.0 + (1.0 - (-s / 5.0).exp()) + 0.2 * (-((s - 10.0) / 2.0).powi(2)).exp();
+            m.observe(t, 6.0, alt);
+            t += dt;
+        }
+        m.finish();
+        assert!((m.hold().max_abs().unwrap() - 0.05).abs() < 0.06);
+        let steps = m.steps();
+        assert_eq!(steps.len(), 1);
+        let s = steps[0];
+        assert_eq!((s.from_m, s.to_m), (5.0, 6.0));
+        assert!(s.overshoot_m > 0.05 && s.overshoot_m < 0.2, "{s:?}");
+        // IAE of a first-order 1 m step with tau 5 s is about 5 m·s.
+        assert!((s.iae_m_s - 5.0).abs() < 1.0, "{s:?}");
+        assert!(s.settling_s.is_some());
+        assert_eq!(m.consistency(), None);
+    }
+}
