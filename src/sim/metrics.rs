@@ -82,8 +82,10 @@ impl BenchThrustError {
             Some(e) => e + self.alpha * (thrust_g - e),
         };
         self.ema = Some(ema);
-        self.smoothed.add((ema - self.reference_g) / self.reference_g * 100.0);
-        self.plain.add((thrust_g - self.reference_g) / self.reference_g * 100.0);
+        self.smoothed
+            .add((ema - self.reference_g) / self.reference_g * 100.0);
+        self.plain
+            .add((thrust_g - self.reference_g) / self.reference_g * 100.0);
     }
 
     /// e of section 6, %.
@@ -235,7 +237,11 @@ mod tests {
         assert!((m.plain_rms_pct().unwrap() - 1.0).abs() < 1e-9);
         assert!((m.ema_rms_pct().unwrap() - 1.0).abs() < 1e-9);
         // About 1200 samples in 100 s at 12 Hz.
-        assert!((1195..=1205).contains(&m.plain.count()), "{}", m.plain.count());
+        assert!(
+            (1195..=1205).contains(&m.plain.count()),
+            "{}",
+            m.plain.count()
+        );
     }
 
     #[test]

@@ -4,6 +4,8 @@
 pub mod actuator;
 pub mod ad7997;
 pub mod metrics;
+pub mod plot;
 pub mod sensors;
+pub mod trace;
 pub mod vehicle;
 pub mod world;
