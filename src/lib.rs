@@ -14,6 +14,8 @@
 //!   pack model and the SOC estimator.
 //! - `control`: pure control — kb compensator, eq. 15 altitude PID, thrust
 //!   output modes.
+//! - [`link`]: MAVLink ids, message builders and the autopilot tracker,
+//!   sans-IO.
 //! - [`pipeline`]: the one sans-IO step Sample → Estimate → kb → Command that
 //!   the daemon and the simulator both drive.
 //! - [`sim`]: the simulated world — sensor errors and a simulated AD7997 on
@@ -27,6 +29,7 @@ pub mod cli;
 pub mod config;
 pub mod control;
 pub mod hw;
+pub mod link;
 pub mod pipeline;
 pub mod sample;
 pub mod sim;

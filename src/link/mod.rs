@@ -1,0 +1,42 @@
+//! MAVLink: typed ids, pure message builders, and tracking the autopilot.
+//!
+//! Nothing here opens a socket or reads a clock: builders turn socpilot's
+//! values into `MavMessage`s, and [`tracker::AutopilotTracker`] turns the
+//! autopilot's messages (with the receive time passed in) into the facts the
+//! pipeline's safety gates need. The daemon and the simulator's fake
+//! autopilot do the I/O around them, so everything here is unit-testable on
+//! encoded frames.
+//!
+//! - [`ids`]: `SystemId`, `ComponentId` and the `Identity` pair.
+//! - [`messages`]: `Command` → SET_ATTITUDE_TARGET / PARAM_SET /
+//!   RC_CHANNELS_OVERRIDE, COMMAND_LONG builders, the parameter protocol,
+//!   `ParamId` and ArduCopter's mode numbers.
+//! - [`tracker`]: the autopilot's heartbeat, armed state, mode, reboots,
+//!   altitude and parameters.
+
+pub mod ids;
+pub mod messages;
+pub mod tracker;
+
+pub use ids::{ComponentId, Identity, SystemId};
+pub use messages::{CopterMode, ParamId};
+pub use tracker::{AutopilotTracker, TrackerConfig};
+
+/// The MAVLink dialect socpilot speaks (common is enough: every message it
+/// sends or reads is defined there, and ArduPilot and PX4 both accept it).
+pub use mavlink::dialects::common as dialect;
+
+/// Why a message could not be built. Builders refuse rather than send a
+/// value the autopilot would misread (a NaN thrust, a 0 µs pulse that means
+/// "release", a parameter name it would truncate).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum BuildError {
+    #[error("{0:?} is not a MAVLink parameter id (1 to 16 characters of A-Z, a-z, 0-9 and _)")]
+    InvalidParamId(String),
+    #[error("RC channel {0} does not exist (RC_CHANNELS_OVERRIDE carries channels 1 to 18)")]
+    InvalidRcChannel(u8),
+    #[error("a pulse of {0} µs is outside the 800 to 2200 µs any ESC or autopilot accepts")]
+    InvalidPwm(u16),
+    #[error("{what} {value} is not a finite number")]
+    NotFinite { what: &'static str, value: f64 },
+}
