@@ -1,0 +1,667 @@
+//! The fake autopilot on a real MAVLink link, in real time.
+//!
+//! [`Endpoint`] runs an [`AutopilotCore`] against a world (a [`Plant`]) at
+//! a fixed physics rate on simulated time that follows the wall clock
+//! (optionally sped up), and talks MAVLink 2 over UDP, TCP or anything
+//! rust-mavlink's `connect_async` opens. It serves `socpilot sim
+//! --autopilot-only` for external clients (pymavlink, MAVProxy), the
+//! daemon's `--realtime` SITL, and the integration tests, which bind
+//! `127.0.0.1:0` ([`Listen::Udp`] / [`Listen::Tcp`] from an already bound
+//! socket) and talk to it as a peer. Shutdown is a future, as in
+//! mini-redis, so a test stops it deterministically and gets the core and
+//! the plant back to inspect.
+//!
+//! The network never stalls the physics: a link task owns the connection
+//! (re-accepting TCP clients, reopening outgoing links with back-off) and
+//! exchanges messages with the physics loop through bounded queues; when
+//! the outgoing queue is full, telemetry is dropped and counted.
+//! Malformed frames are logged and skipped.
+
+use std::future::Future;
+use std::net::SocketAddr;
+use std::sync::Arc;
+use std::time::Duration;
+
+use mavlink::dialects::common::MavMessage;
+use mavlink::error::MessageReadError;
+use mavlink::{AsyncConnectable, AsyncMavConnection, MavHeader, TcpConfig, UdpConfig, UdpMode};
+use tokio::sync::{mpsc, watch};
+use tokio::time::Instant;
+
+use super::autopilot::{AutopilotCore, AutopilotSensors, AutopilotStatus};
+use crate::units::Seconds;
+
+/// The world the fake autopilot flies: advanced by `dt` seconds with the
+/// motors at `throttle` (0–1), it returns what the autopilot's sensors
+/// read. The lead's vehicle world implements it; [`PointMass`] is a
+/// simple one for tests and the standalone endpoint.
+pub trait Plant: Send {
+    fn step(&mut self, dt: f64, throttle: f64) -> AutopilotSensors;
+}
+
+const G: f64 = 9.80665;
+
+/// A point mass on a pack: thrust proportional to throttle and to the
+/// pack's terminal voltage, current proportional to throttle, a linear
+/// open-circuit voltage with charge drawn, quadratic drag and a ground.
+/// Just enough physics for an altitude loop to close and for the voltage
+/// to sag and fall; no noise.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PointMass {
+    pub mass_kg: f64,
+    /// Thrust at full throttle at `v_full`, N.
+    pub max_thrust_n: f64,
+    /// Current at full throttle, A.
+    pub max_current_a: f64,
+    /// Open-circuit voltage full and empty, V.
+    pub v_full: f64,
+    pub v_empty: f64,
+    pub capacity_mah: f64,
+    /// Pack resistance, Ω.
+    pub r_ohm: f64,
+    /// Drag, N per (m/s)².
+    pub drag_n_per_mps2: f64,
+    pub altitude_m: f64,
+    pub velocity_mps: f64,
+    pub consumed_mah: f64,
+}
+
+impl PointMass {
+    /// A 5 kg hexarotor on a 4S 22 Ah pack that hovers at 50 % throttle on
+    /// a full pack at rest (a little more under load).
+    pub fn hexarotor() -> Self {
+        Self {
+            mass_kg: 5.0,
+            max_thrust_n: 2.0 * 5.0 * G,
+            max_current_a: 80.0,
+            v_full: 16.8,
+            v_empty: 13.2,
+            capacity_mah: 22_000.0,
+            r_ohm: 0.02,
+            drag_n_per_mps2: 0.3,
+            altitude_m: 0.0,
+            velocity_mps: 0.0,
+            consumed_mah: 0.0,
+        }
+    }
+
+    /// Open-circuit voltage now.
+    pub fn ocv(&self) -> f64 {
+        let used = (self.consumed_mah / self.capacity_mah).clamp(0.0, 1.0);
+        self.v_full - (self.v_full - self.v_empty) * used
+    }
+}
+
+impl Plant for PointMass {
+    fn step(&mut self, dt: f64, throttle: f64) -> AutopilotSensors {
+        let u = if throttle.is_finite() {
+            throttle.clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
+        let dt = if dt.is_finite() && dt > 0.0 { dt } else { 0.0 };
+        let current = u * self.max_current_a;
+        let volts = (self.ocv() - self.r_ohm * current).max(0.0);
+        let thrust = u * self.max_thrust_n * volts / self.v_full;
+        let drag = -self.drag_n_per_mps2 * self.velocity_mps * self.velocity_mps.abs();
+        let accel = (thrust + drag) / self.mass_kg - G;
+        self.velocity_mps += accel * dt;
+        self.altitude_m += self.velocity_mps * dt;
+        if self.altitude_m <= 0.0 {
+            self.altitude_m = 0.0;
+            self.velocity_mps = self.velocity_mps.max(0.0);
+        }
+        self.consumed_mah += current * dt / 3.6;
+        AutopilotSensors {
+            altitude_m: self.altitude_m,
+            climb_rate_mps: self.velocity_mps,
+            battery_v: volts,
+            battery_a: current,
+        }
+    }
+}
+
+/// Why the endpoint could not start.
+#[derive(Debug, thiserror::Error)]
+pub enum EndpointError {
+    #[error("cannot use MAVLink address {address:?}: {source}")]
+    Address {
+        address: String,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("invalid endpoint setting {key}: {message}")]
+    Config { key: &'static str, message: String },
+}
+
+/// Where the endpoint talks MAVLink.
+#[derive(Debug)]
+pub enum Listen {
+    /// A bound UDP socket, `udpin` semantics: replies go to whoever sent
+    /// the last datagram, and nothing is sent before the first one.
+    Udp(std::net::UdpSocket),
+    /// A bound TCP listener: one client at a time; when it leaves, the next
+    /// is accepted.
+    Tcp(std::net::TcpListener),
+    /// Any other rust-mavlink connection string (`udpout:`, `tcpout:`,
+    /// `serial:`), opened with `connect_async` and reopened with back-off
+    /// when it fails.
+    Connect(String),
+}
+
+impl Listen {
+    /// Binds `udpin:HOST:PORT` and `tcpin:HOST:PORT` now (so the caller
+    /// learns the port when it asked for 0, and a bad address fails before
+    /// anything runs); checks any other connection string's syntax and
+    /// opens it later.
+    pub fn bind(conn: &str) -> Result<Self, EndpointError> {
+        let err = |source| EndpointError::Address {
+            address: conn.to_string(),
+            source,
+        };
+        match conn.split_once(':') {
+            Some(("udpin", addr)) => std::net::UdpSocket::bind(addr).map(Self::Udp).map_err(err),
+            Some(("tcpin", addr)) => std::net::TcpListener::bind(addr)
+                .map(Self::Tcp)
+                .map_err(err),
+            _ => {
+                mavlink::ConnectionAddress::parse_address(conn).map_err(err)?;
+                Ok(Self::Connect(conn.to_string()))
+            }
+        }
+    }
+
+    /// The bound address, for the socket variants.
+    pub fn local_addr(&self) -> Option<SocketAddr> {
+        match self {
+            Self::Udp(s) => s.local_addr().ok(),
+            Self::Tcp(l) => l.local_addr().ok(),
+            Self::Connect(_) => None,
+        }
+    }
+
+    /// A connection string for this endpoint, as a client would reach it
+    /// (`udpin:127.0.0.1:40123`).
+    pub fn describe(&self) -> String {
+        match (self, self.local_addr()) {
+            (Self::Udp(_), Some(a)) => format!("udpin:{a}"),
+            (Self::Tcp(_), Some(a)) => format!("tcpin:{a}"),
+            (Self::Connect(s), _) => s.clone(),
+            _ => "an unbound socket".to_string(),
+        }
+    }
+}
+
+/// Rates and queue sizes.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EndpointConfig {
+    /// Physics and autopilot steps per simulated second. Default 200.
+    pub physics_hz: f64,
+    /// Simulated seconds per wall-clock second. Default 1 (real time).
+    pub speedup: f64,
+    /// Messages buffered each way between the link and the physics.
+    /// Default 1024.
+    pub queue_len: usize,
+}
+
+impl Default for EndpointConfig {
+    fn default() -> Self {
+        Self {
+            physics_hz: 200.0,
+            speedup: 1.0,
+            queue_len: 1024,
+        }
+    }
+}
+
+impl EndpointConfig {
+    /// Checks the rates.
+    pub fn validate(&self) -> Result<(), EndpointError> {
+        if !(self.physics_hz.is_finite() && (1.0..=10_000.0).contains(&self.physics_hz)) {
+            return Err(EndpointError::Config {
+                key: "physics_hz",
+                message: format!("{} is not between 1 and 10000", self.physics_hz),
+            });
+        }
+        if !(self.speedup.is_finite() && (0.01..=1000.0).contains(&self.speedup)) {
+            return Err(EndpointError::Config {
+                key: "speedup",
+                message: format!("{} is not between 0.01 and 1000", self.speedup),
+            });
+        }
+        if self.queue_len == 0 {
+            return Err(EndpointError::Config {
+                key: "queue_len",
+                message: "must be at least 1".to_string(),
+            });
+        }
+        Ok(())
+    }
+}
+
+/// Something to do to the running core (arm it, change mode, set a target),
+/// with the simulated time it runs at.
+pub type CoreCommand = Box<dyn FnOnce(&mut AutopilotCore, Seconds) + Send>;
+
+/// A handle to act on a running endpoint's core, as a scenario does.
+#[derive(Clone)]
+pub struct Controller {
+    tx: mpsc::UnboundedSender<CoreCommand>,
+}
+
+impl Controller {
+    /// Runs `f` on the core between two physics steps. `false` if the
+    /// endpoint has stopped.
+    pub fn with_core(&self, f: impl FnOnce(&mut AutopilotCore, Seconds) + Send + 'static) -> bool {
+        self.tx.send(Box::new(f)).is_ok()
+    }
+}
+
+/// What [`Endpoint::run`] hands back when shut down.
+#[derive(Debug)]
+pub struct Finished<P> {
+    pub core: AutopilotCore,
+    pub plant: P,
+    /// Simulated time reached.
+    pub sim_time: Seconds,
+    /// Outgoing messages dropped because the link was slow or absent.
+    pub dropped: u64,
+}
+
+/// The fake autopilot and its world, ready to run on a link.
+pub struct Endpoint<P> {
+    core: AutopilotCore,
+    plant: P,
+    config: EndpointConfig,
+    status: watch::Sender<AutopilotStatus>,
+    control_tx: mpsc::UnboundedSender<CoreCommand>,
+    control_rx: mpsc::UnboundedReceiver<CoreCommand>,
+}
+
+/// At most this many physics steps per wake-up, so incoming messages are
+/// still served when the host cannot keep up (simulated time then lags).
+const MAX_STEPS_PER_TICK: usize = 10_000;
+
+type Frame = (MavHeader, MavMessage);
+
+impl<P: Plant> Endpoint<P> {
+    /// An endpoint for `core` flying `plant`.
+    pub fn new(
+        core: AutopilotCore,
+        plant: P,
+        config: EndpointConfig,
+    ) -> Result<Self, EndpointError> {
+        config.validate()?;
+        let (status, _) = watch::channel(core.status());
+        let (control_tx, control_rx) = mpsc::unbounded_channel();
+        Ok(Self {
+            core,
+            plant,
+            config,
+            status,
+            control_tx,
+            control_rx,
+        })
+    }
+
+    /// The core's status, updated after every batch of physics steps: wait
+    /// on it (`wait_for`) rather than sleep.
+    pub fn status(&self) -> watch::Receiver<AutopilotStatus> {
+        self.status.subscribe()
+    }
+
+    /// A handle to act on the core while it runs.
+    pub fn controller(&self) -> Controller {
+        Controller {
+            tx: self.control_tx.clone(),
+        }
+    }
+
+    /// Runs until `shutdown` completes; returns the core and the plant.
+    /// Needs a tokio runtime with time and I/O enabled.
+    pub async fn run(
+        self,
+        listen: Listen,
+        shutdown: impl Future<Output = ()>,
+    ) -> Result<Finished<P>, EndpointError> {
+        let Self {
+            mut core,
+            mut plant,
+            config,
+            status,
+            control_tx,
+            mut control_rx,
+        } = self;
+        drop(control_tx);
+        let describe = listen.describe();
+        let (in_tx, mut in_rx) = mpsc::channel::<Frame>(config.queue_len);
+        let (out_tx, out_rx) = mpsc::channel::<Frame>(config.queue_len);
+        let link = tokio::spawn(link_task(listen, in_tx, out_rx));
+        tracing::info!(link = %describe, physics_hz = config.physics_hz, speedup = config.speedup,
+            "fake autopilot {} running", core.identity());
+
+        let dt = 1.0 / config.physics_hz;
+        let tick = Duration::from_secs_f64((dt / config.speedup).max(0.001));
+        let mut ticker = tokio::time::interval(tick);
+        ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+        let start = Instant::now();
+        // Wall time lost to overload, so simulated time lags rather than
+        // bursts when the host catches up.
+        let mut lag = 0.0;
+        let mut sim_t = 0.0;
+        let mut steps: u64 = 0;
+        let mut throttle = 0.0;
+        let header = core.identity().header();
+        let mut sender = Sender {
+            tx: out_tx,
+            header,
+            dropped: 0,
+            dropping: false,
+        };
+        for m in core.telemetry(Seconds(sim_t)) {
+            sender.send(m);
+        }
+        tokio::pin!(shutdown);
+        loop {
+            tokio::select! {
+                biased;
+                () = &mut shutdown => break,
+                _ = ticker.tick() => {
+                    let target = start.elapsed().as_secs_f64() * config.speedup - lag;
+                    let mut n = 0;
+                    while (steps + 1) as f64 * dt <= target + 1e-9 {
+                        if n == MAX_STEPS_PER_TICK {
+                            lag += target - sim_t;
+                            tracing::warn!("fake autopilot cannot keep up: simulated time lags");
+                            break;
+                        }
+                        steps += 1;
+                        sim_t = steps as f64 * dt;
+                        let sensors = plant.step(dt, throttle);
+                        throttle = core.step(Seconds(sim_t), dt, &sensors);
+                        for m in core.telemetry(Seconds(sim_t)) {
+                            sender.send(m);
+                        }
+                        n += 1;
+                    }
+                    status.send_replace(core.status());
+                }
+                Some((h, m)) = in_rx.recv() => {
+                    for reply in core.handle(Seconds(sim_t), &h, &m) {
+                        sender.send(reply);
+                    }
+                }
+                Some(f) = control_rx.recv() => {
+                    f(&mut core, Seconds(sim_t));
+                    status.send_replace(core.status());
+                }
+            }
+        }
+        link.abort();
+        tracing::info!(
+            sim_s = sim_t,
+            dropped = sender.dropped,
+            "fake autopilot stopped"
+        );
+        Ok(Finished {
+            core,
+            plant,
+            sim_time: Seconds(sim_t),
+            dropped: sender.dropped,
+        })
+    }
+}
+
+/// The physics side of the outgoing queue.
+struct Sender {
+    tx: mpsc::Sender<Frame>,
+    header: MavHeader,
+    dropped: u64,
+    dropping: bool,
+}
+
+impl Sender {
+    fn send(&mut self, msg: MavMessage) {
+        match self.tx.try_send((self.header, msg)) {
+            Ok(()) => self.dropping = false,
+            Err(_) => {
+                self.dropped += 1;
+                if !self.dropping {
+                    tracing::warn!("outgoing MAVLink queue full or closed: dropping messages");
+                    self.dropping = true;
+                }
+            }
+        }
+    }
+}
+
+/// Where the link task gets connections from.
+enum Source {
+    Udp(Option<std::net::UdpSocket>),
+    Tcp(tokio::net::TcpListener),
+    Connect(String),
+}
+
+type Connection = mavlink::AsyncConnection<MavMessage>;
+
+impl Source {
+    /// The next connection. `Ok(None)`: there will never be another.
+    async fn open(&mut self) -> std::io::Result<Option<Connection>> {
+        let conn = match self {
+            Self::Udp(socket) => match socket.take() {
+                Some(s) => {
+                    UdpConfig::from_socket(s, UdpMode::Udpin)?
+                        .connect_async::<MavMessage>()
+                        .await?
+                }
+                None => return Ok(None),
+            },
+            Self::Tcp(listener) => {
+                let (stream, peer) = listener.accept().await?;
+                tracing::info!(%peer, "MAVLink TCP client connected");
+                TcpConfig::from_stream(stream.into_std()?)?
+                    .connect_async::<MavMessage>()
+                    .await?
+            }
+            Self::Connect(address) => mavlink::connect_async::<MavMessage>(address).await?,
+        };
+        Ok(Some(conn))
+    }
+
+    fn is_stream(&self) -> bool {
+        !matches!(self, Self::Udp(_))
+    }
+}
+
+/// Why one connection ended.
+enum Ended {
+    /// The physics side is gone: stop.
+    Closed,
+    Lost(String),
+}
+
+/// Owns the connection: opens it (again), forwards what arrives to the
+/// physics loop and sends what it produces. Runs until aborted or until
+/// the physics side closes its queues.
+async fn link_task(
+    listen: Listen,
+    inbound: mpsc::Sender<Frame>,
+    mut outbound: mpsc::Receiver<Frame>,
+) {
+    let mut source = match listen {
+        Listen::Udp(s) => Source::Udp(Some(s)),
+        Listen::Tcp(l) => {
+            let converted = l
+                .set_nonblocking(true)
+                .and_then(|()| tokio::net::TcpListener::from_std(l));
+            match converted {
+                Ok(l) => Source::Tcp(l),
+                Err(e) => {
+                    tracing::error!("cannot listen for MAVLink TCP clients: {e}");
+                    return;
+                }
+            }
+        }
+        Listen::Connect(s) => Source::Connect(s),
+    };
+    let mut backoff = Duration::from_millis(250);
+    loop {
+        // While there is no connection, what the physics sends is dropped.
+        let opened = tokio::select! {
+            r = source.open() => r,
+            () = discard(&mut outbound) => return,
+        };
+        let mut conn = match opened {
+            Ok(Some(c)) => c,
+            Ok(None) => {
+                tracing::error!("MAVLink link closed and cannot be reopened");
+                discard(&mut outbound).await;
+                return;
+            }
+            Err(e) => {
+                tracing::warn!("cannot open the MAVLink link: {e}; retrying in {backoff:?}");
+                tokio::select! {
+                    () = tokio::time::sleep(backoff) => {}
+                    () = discard(&mut outbound) => return,
+                }
+                backoff = (backoff * 2).min(Duration::from_secs(5));
+                continue;
+            }
+        };
+        backoff = Duration::from_millis(250);
+        // Like ArduPilot, accept MAVLink 1 frames too (MAVProxy starts with
+        // them); send MAVLink 2.
+        conn.set_allow_recv_any_version(true);
+        let conn = Arc::new(conn);
+        let stream = source.is_stream();
+        let reader = async {
+            loop {
+                match conn.recv().await {
+                    Ok(frame) => {
+                        if inbound.send(frame).await.is_err() {
+                            return Ended::Closed;
+                        }
+                    }
+                    Err(MessageReadError::Parse(e)) => {
+                        tracing::debug!("skipping a malformed MAVLink frame: {e}");
+                    }
+                    Err(MessageReadError::Io(e)) => return Ended::Lost(e.to_string()),
+                }
+            }
+        };
+        let writer = async {
+            while let Some((h, m)) = outbound.recv().await {
+                if let Err(e) = conn.send(&h, &m).await {
+                    if stream {
+                        return Ended::Lost(e.to_string());
+                    }
+                    tracing::debug!("MAVLink send failed: {e}");
+                }
+            }
+            Ended::Closed
+        };
+        let ended = tokio::select! {
+            e = reader => e,
+            e = writer => e,
+        };
+        match ended {
+            Ended::Closed => return,
+            Ended::Lost(why) => tracing::info!("MAVLink link lost ({why}); reopening"),
+        }
+    }
+}
+
+/// Drains `rx` until it closes.
+async fn discard(rx: &mut mpsc::Receiver<Frame>) {
+    while rx.recv().await.is_some() {}
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn point_mass_hovers_near_half_throttle_and_sags() {
+        let mut p = PointMass::hexarotor();
+        p.altitude_m = 10.0;
+        // Find the hover throttle by bisection on the acceleration.
+        let accel = |u: f64| {
+            let mut q = p.clone();
+            q.step(0.001, u);
+            q.velocity_mps / 0.001
+        };
+        let (mut lo, mut hi) = (0.3, 0.8);
+        for _ in 0..40 {
+            let mid = (lo + hi) / 2.0;
+            if accel(mid) > 0.0 { hi = mid } else { lo = mid }
+        }
+        assert!((0.5..0.53).contains(&lo), "hover at {lo}");
+        let s = p.step(0.01, 0.5);
+        assert!((s.battery_v - (16.8 - 0.02 * 40.0)).abs() < 1e-9);
+        assert_eq!(s.battery_a, 40.0);
+        // Drawing charge lowers the open-circuit voltage.
+        p.consumed_mah = 11_000.0;
+        assert!((p.ocv() - 15.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn point_mass_rests_on_the_ground_and_survives_garbage() {
+        let mut p = PointMass::hexarotor();
+        for _ in 0..100 {
+            let s = p.step(0.01, 0.0);
+            assert_eq!((s.altitude_m, s.climb_rate_mps), (0.0, 0.0));
+        }
+        for (dt, u) in [
+            (f64::NAN, 0.5),
+            (0.01, f64::NAN),
+            (-1.0, 2.0),
+            (0.01, f64::INFINITY),
+        ] {
+            let s = p.step(dt, u);
+            assert!(s.altitude_m.is_finite() && s.battery_v.is_finite());
+        }
+    }
+
+    #[test]
+    fn config_and_addresses_are_checked() {
+        EndpointConfig::default().validate().unwrap();
+        for c in [
+            EndpointConfig {
+                physics_hz: 0.0,
+                ..Default::default()
+            },
+            EndpointConfig {
+                speedup: f64::NAN,
+                ..Default::default()
+            },
+            EndpointConfig {
+                queue_len: 0,
+                ..Default::default()
+            },
+        ] {
+            assert!(
+                matches!(c.validate(), Err(EndpointError::Config { .. })),
+                "{c:?}"
+            );
+        }
+        let udp = Listen::bind("udpin:127.0.0.1:0").unwrap();
+        assert!(
+            udp.describe().starts_with("udpin:127.0.0.1:"),
+            "{}",
+            udp.describe()
+        );
+        assert_ne!(udp.local_addr().unwrap().port(), 0);
+        let tcp = Listen::bind("tcpin:127.0.0.1:0").unwrap();
+        assert!(tcp.describe().starts_with("tcpin:127.0.0.1:"));
+        assert!(matches!(
+            Listen::bind("udpout:127.0.0.1:14550"),
+            Ok(Listen::Connect(_))
+        ));
+        for bad in ["bogus:1.2.3.4:5", "udpin:not-an-address", "nothing"] {
+            assert!(
+                matches!(Listen::bind(bad), Err(EndpointError::Address { .. })),
+                "{bad}"
+            );
+        }
+    }
+}
