@@ -19,6 +19,8 @@ use crate::hw::linux::LinuxI2c;
 use crate::hw::sampler::{ReadFailure, read_conversions};
 use crate::sample::RawCounts;
 use crate::sim::ad7997::{SimAd7997, SimPack, sensor_chain};
+use crate::sim::autopilot::{AutopilotConfig, AutopilotCore};
+use crate::sim::endpoint::{Endpoint, EndpointConfig, Listen, PointMass};
 use crate::sim::sensors::SensorModel;
 use crate::units::Seconds;
 
@@ -73,7 +75,27 @@ pub enum Command {
         #[arg(long, default_value_t = 1000, value_parser = clap::value_parser!(u64).range(10..=3_600_000))]
         interval_ms: u64,
     },
+    /// The simulator. So far only `--autopilot-only`: the fake autopilot on
+    /// its own, for external MAVLink clients (pymavlink, MAVProxy).
+    Sim(SimArgs),
 }
+
+/// `socpilot sim` options.
+#[derive(Debug, clap::Args)]
+pub struct SimArgs {
+    /// Run only the fake autopilot (an ArduCopter-style hexarotor flying a
+    /// point mass on a 4S pack) over MAVLink in real time, until Ctrl-C.
+    #[arg(long)]
+    pub autopilot_only: bool,
+    /// Where the fake autopilot talks MAVLink: udpin:HOST:PORT,
+    /// tcpin:HOST:PORT, udpout:…, tcpout:… or serial:DEVICE:BAUD. Port 0
+    /// picks a free port (printed at start). Default udpin:127.0.0.1:14550.
+    #[arg(long, value_name = "CONN")]
+    pub listen: Option<String>,
+}
+
+/// Where `socpilot sim --autopilot-only` listens without `--listen`.
+pub const DEFAULT_AUTOPILOT_LISTEN: &str = "udpin:127.0.0.1:14550";
 
 #[derive(Debug, Subcommand)]
 pub enum ConfigAction {
@@ -130,6 +152,95 @@ pub fn run(cli: Cli) -> ExitCode {
             count,
             interval_ms,
         } => probe(config.as_deref(), sim, count, interval_ms),
+        Command::Sim(args) => sim(&args),
+    }
+}
+
+fn sim(args: &SimArgs) -> ExitCode {
+    if !args.autopilot_only {
+        eprintln!(
+            "socpilot: sim: the simulated scenarios are not yet implemented; \
+             only `socpilot sim --autopilot-only [--listen CONN]` runs so far"
+        );
+        return ExitCode::from(2);
+    }
+    let conn = args.listen.as_deref().unwrap_or(DEFAULT_AUTOPILOT_LISTEN);
+    let listen = match Listen::bind(conn) {
+        Ok(l) => l,
+        Err(e) => {
+            eprintln!("socpilot: {e}");
+            return ExitCode::from(EXIT_UNAVAILABLE);
+        }
+    };
+    let core = AutopilotCore::new(AutopilotConfig::default());
+    let who = core.identity();
+    let endpoint = match Endpoint::new(core, PointMass::hexarotor(), EndpointConfig::default()) {
+        Ok(e) => e,
+        Err(e) => {
+            eprintln!("socpilot: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
+    let runtime = match tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+    {
+        Ok(r) => r,
+        Err(e) => {
+            eprintln!("socpilot: cannot start the async runtime: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
+    {
+        // One line for whoever started it (a script reads the port from
+        // it); a closed stdout is no reason to stop.
+        let mut out = std::io::stdout().lock();
+        let _ = writeln!(
+            out,
+            "fake autopilot {who} (ArduCopter-style hexarotor) on {}; Ctrl-C stops it",
+            listen.describe()
+        );
+        let _ = out.flush();
+    }
+    match runtime.block_on(endpoint.run(listen, stop_signal())) {
+        Ok(done) => {
+            eprintln!(
+                "socpilot: fake autopilot stopped after {:.1} s",
+                done.sim_time.0
+            );
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("socpilot: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+/// Completes on Ctrl-C (SIGINT) or SIGTERM. If the handlers cannot be
+/// installed it says so and completes at once rather than run unstoppable.
+async fn stop_signal() {
+    #[cfg(unix)]
+    {
+        use tokio::signal::unix::{SignalKind, signal};
+        match (
+            signal(SignalKind::interrupt()),
+            signal(SignalKind::terminate()),
+        ) {
+            (Ok(mut int), Ok(mut term)) => {
+                tokio::select! {
+                    _ = int.recv() => {}
+                    _ = term.recv() => {}
+                }
+            }
+            (Err(e), _) | (_, Err(e)) => {
+                eprintln!("socpilot: cannot install signal handlers: {e}");
+            }
+        }
+    }
+    #[cfg(not(unix))]
+    if let Err(e) = tokio::signal::ctrl_c().await {
+        eprintln!("socpilot: cannot install a Ctrl-C handler: {e}");
     }
 }
 

@@ -645,19 +645,22 @@ impl AutopilotCore {
     /// Its time since boot, ms.
     pub fn time_boot_ms(&self) -> u32 {
         let s = self.now - self.boot.unwrap_or(self.now);
-        (s * 1000.0).clamp(0.0, f64::from(u32::MAX)) as u32
+        (s * 1000.0).round().clamp(0.0, f64::from(u32::MAX)) as u32
     }
 
     // ----- State for scenarios and tests -------------------------------
 
+    /// Whether the motors are armed.
     pub fn armed(&self) -> bool {
         self.armed
     }
 
+    /// The flight mode.
     pub fn mode(&self) -> CopterMode {
         self.mode
     }
 
+    /// Who decided the last throttle (own loop, guided, RC override, …).
     pub fn throttle_source(&self) -> ThrottleSource {
         self.source
     }
@@ -1324,7 +1327,7 @@ impl AutopilotCore {
                 throttle: (self.throttle * 100.0).round() as u16,
             }),
             MSG_ALTITUDE => MavMessage::ALTITUDE(ALTITUDE_DATA {
-                time_usec: ((now - self.boot.unwrap_or(now)).max(0.0) * 1e6) as u64,
+                time_usec: ((now - self.boot.unwrap_or(now)).max(0.0) * 1e6).round() as u64,
                 altitude_monotonic: alt_amsl as f32,
                 altitude_amsl: alt_amsl as f32,
                 altitude_local: s.altitude_m as f32,

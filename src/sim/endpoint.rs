@@ -33,9 +33,10 @@ use crate::units::Seconds;
 
 /// The world the fake autopilot flies: advanced by `dt` seconds with the
 /// motors at `throttle` (0–1), it returns what the autopilot's sensors
-/// read. The lead's vehicle world implements it; [`PointMass`] is a
+/// read. The simulator's vehicle world implements it; [`PointMass`] is a
 /// simple one for tests and the standalone endpoint.
 pub trait Plant: Send {
+    /// Advances the world by `dt` s with the motors at `throttle`.
     fn step(&mut self, dt: f64, throttle: f64) -> AutopilotSensors;
 }
 
