@@ -364,8 +364,9 @@ impl<P: Plant> Endpoint<P> {
         }
         tokio::pin!(shutdown);
         loop {
+            // Unbiased: neither a flood of messages nor an overloaded
+            // physics loop starves the other.
             tokio::select! {
-                biased;
                 () = &mut shutdown => break,
                 _ = ticker.tick() => {
                     let target = start.elapsed().as_secs_f64() * config.speedup - lag;
