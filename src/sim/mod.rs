@@ -1,8 +1,13 @@
-//! The simulated world. So far: the sensors through which socpilot sees a
-//! simulated pack, and a simulated AD7997 that presents them on an I2C bus.
+//! The simulated world: the pack seen through a simulated AD7997, the
+//! actuators, the airframe with its gusts and barometer, a fake
+//! ArduCopter-style autopilot (sans-IO core and real-time network
+//! endpoint), and the lockstep scenarios that fly socpilot's pipeline
+//! against them, with their metrics, traces and figures.
 
 pub mod actuator;
 pub mod ad7997;
+pub mod autopilot;
+pub mod endpoint;
 pub mod metrics;
 pub mod plot;
 pub mod sensors;
