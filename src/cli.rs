@@ -21,7 +21,11 @@ use crate::sample::RawCounts;
 use crate::sim::ad7997::{SimAd7997, SimPack, sensor_chain};
 use crate::sim::autopilot::{AutopilotConfig, AutopilotCore};
 use crate::sim::endpoint::{Endpoint, EndpointConfig, Listen, PointMass};
+use crate::sim::plot::{TopPanel, plot};
+use crate::sim::report::render_table;
+use crate::sim::scenario::{RunOptions, ScenarioKind, SimMode};
 use crate::sim::sensors::SensorModel;
+use crate::sim::trace::write_csv;
 use crate::units::Seconds;
 
 /// sysexits' EX_CONFIG: the configuration is wrong.
@@ -75,14 +79,60 @@ pub enum Command {
         #[arg(long, default_value_t = 1000, value_parser = clap::value_parser!(u64).range(10..=3_600_000))]
         interval_ms: u64,
     },
-    /// The simulator. So far only `--autopilot-only`: the fake autopilot on
-    /// its own, for external MAVLink clients (pymavlink, MAVProxy).
+    /// The simulator: socpilot's pipeline flying a simulated pack, vehicle
+    /// and autopilot over a whole discharge, side by side with the
+    /// baselines. `--autopilot-only` serves the fake autopilot alone.
     Sim(SimArgs),
 }
 
 /// `socpilot sim` options.
 #[derive(Debug, clap::Args)]
 pub struct SimArgs {
+    /// What to simulate.
+    #[arg(long, value_enum, default_value_t = ScenarioKind::Hover)]
+    pub scenario: ScenarioKind,
+    /// Pack profile: a built-in name or a profile file. Default: the
+    /// paper's maxamps-11000-4s.
+    #[arg(long, value_name = "PROFILE|FILE")]
+    pub battery: Option<String>,
+    /// Packs in parallel (default: 2 for the hover flight, as the paper's,
+    /// else the profile's).
+    #[arg(long, value_name = "N")]
+    pub parallel: Option<u32>,
+    /// Run one mode only; without it every mode that applies is run and
+    /// compared.
+    #[arg(long, value_enum)]
+    pub mode: Option<SimMode>,
+    /// Seed of every random process (noise, gusts).
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// RMS of the vertical gusts, m/s (0 turns them off). Default 1 for
+    /// the hover flight, 0 elsewhere.
+    #[arg(long, value_name = "X")]
+    pub gust_ms: Option<f64>,
+    /// Cut the scenario short after M simulated minutes.
+    #[arg(long, value_name = "M")]
+    pub duration_min: Option<f64>,
+    /// The pack exactly as its profile, and sensors without gain or offset
+    /// errors.
+    #[arg(long)]
+    pub ideal: bool,
+    /// socpilot's configuration for the run (default: built-in defaults).
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// One JSON object per run on stdout instead of the table.
+    #[arg(long, conflicts_with = "compare")]
+    pub json: bool,
+    /// A JSON array of the runs (one per mode) on stdout.
+    #[arg(long)]
+    pub compare: bool,
+    /// Write the time series as CSV (with several modes, one file each:
+    /// NAME-MODE.csv).
+    #[arg(long, value_name = "FILE")]
+    pub csv: Option<PathBuf>,
+    /// Draw the run like the paper's figures (.svg or .png; one per mode).
+    #[arg(long, value_name = "FILE")]
+    pub plot: Option<PathBuf>,
     /// Run only the fake autopilot (an ArduCopter-style hexarotor flying a
     /// point mass on a 4S pack) over MAVLink in real time, until Ctrl-C.
     #[arg(long)]
@@ -158,11 +208,7 @@ pub fn run(cli: Cli) -> ExitCode {
 
 fn sim(args: &SimArgs) -> ExitCode {
     if !args.autopilot_only {
-        eprintln!(
-            "socpilot: sim: the simulated scenarios are not yet implemented; \
-             only `socpilot sim --autopilot-only [--listen CONN]` runs so far"
-        );
-        return ExitCode::from(2);
+        return sim_scenario(args);
     }
     let conn = args.listen.as_deref().unwrap_or(DEFAULT_AUTOPILOT_LISTEN);
     let listen = match Listen::bind(conn) {
@@ -521,4 +567,152 @@ impl ProbePlan<'_> {
             ExitCode::from(EXIT_UNAVAILABLE)
         }
     }
+}
+
+/// Resolves `--battery` and `--parallel` onto the configuration.
+fn sim_settings(args: &SimArgs) -> Result<Settings, String> {
+    let mut settings = match &args.config {
+        Some(f) => Config::load(f).map_err(|e| format!("invalid configuration: {e}"))?,
+        None => Config::defaults(),
+    };
+    let name = args.battery.as_deref().unwrap_or("maxamps-11000-4s");
+    let profile = if Profile::builtin(name).is_ok() {
+        Profile::builtin(name).map_err(|e| e.to_string())?
+    } else if Path::new(name).exists() {
+        config::load_profile_file(Path::new(name))
+            .map_err(|e| format!("invalid pack profile: {e}"))?
+    } else {
+        let known: Vec<&str> = crate::battery::profile::BUILTIN
+            .iter()
+            .map(|(n, _)| *n)
+            .collect();
+        return Err(format!(
+            "--battery {name}: neither a built-in profile ({}) nor a file",
+            known.join(", ")
+        ));
+    };
+    let parallel = args
+        .parallel
+        .unwrap_or(if args.scenario == ScenarioKind::Hover {
+            2
+        } else {
+            profile.spec.packs_parallel
+        });
+    let mut spec = profile.spec.clone();
+    spec.packs_parallel = parallel;
+    settings.profile =
+        Profile::from_spec(spec).map_err(|e| format!("--parallel {parallel}: {e}"))?;
+    Ok(settings)
+}
+
+/// `NAME.ext` for one run, `NAME-MODE.ext` when several share the flag.
+fn per_mode_path(path: &Path, mode: SimMode, several: bool) -> PathBuf {
+    if !several {
+        return path.to_path_buf();
+    }
+    let stem = path.file_stem().and_then(|s| s.to_str()).unwrap_or("run");
+    let name = match path.extension().and_then(|e| e.to_str()) {
+        Some(ext) => format!("{stem}-{}.{ext}", mode.name()),
+        None => format!("{stem}-{}", mode.name()),
+    };
+    path.with_file_name(name)
+}
+
+fn sim_scenario(args: &SimArgs) -> ExitCode {
+    let settings = match sim_settings(args) {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("socpilot: sim: {e}");
+            return ExitCode::from(EXIT_CONFIG);
+        }
+    };
+    if let Some(g) = args.gust_ms
+        && !(g.is_finite() && (0.0..=10.0).contains(&g))
+    {
+        eprintln!("socpilot: sim: --gust-ms must be between 0 and 10, got {g}");
+        return ExitCode::from(2);
+    }
+    if let Some(d) = args.duration_min
+        && !(d.is_finite() && d > 0.0)
+    {
+        eprintln!("socpilot: sim: --duration-min must be positive, got {d}");
+        return ExitCode::from(2);
+    }
+    let modes: Vec<SimMode> = match args.mode {
+        Some(m) => vec![m],
+        None => SimMode::for_scenario(args.scenario).to_vec(),
+    };
+    let several = modes.len() > 1;
+    let mut reports = Vec::new();
+    for mode in modes {
+        let mut opts = RunOptions::new(args.scenario, mode, settings.clone(), args.seed);
+        if let Some(g) = args.gust_ms {
+            opts.world.gust_rms_mps = g;
+        }
+        opts.world.ideal = args.ideal;
+        opts.max_duration_s = args.duration_min.map(|m| m * 60.0);
+        if args.csv.is_none() && args.plot.is_none() {
+            opts.trace_interval_s = 0.0;
+        }
+        let result = match crate::sim::scenario::run(&opts) {
+            Ok(r) => r,
+            Err(e) => {
+                eprintln!("socpilot: sim: {e}");
+                return ExitCode::from(2);
+            }
+        };
+        if let Some(path) = &args.csv {
+            let path = per_mode_path(path, mode, several);
+            if let Err(e) = write_csv(&path, &result.trace) {
+                eprintln!("socpilot: sim: {e}");
+                return ExitCode::FAILURE;
+            }
+        }
+        if let Some(path) = &args.plot {
+            let path = per_mode_path(path, mode, several);
+            let top = if args.scenario == ScenarioKind::Hover {
+                TopPanel::Altitude
+            } else {
+                TopPanel::Thrust
+            };
+            let title = format!(
+                "{} on {}, mode {}",
+                args.scenario.name(),
+                result.report.battery,
+                mode.name()
+            );
+            if let Err(e) = plot(&path, &result.trace, top, &title) {
+                eprintln!("socpilot: sim: {e}");
+                return ExitCode::FAILURE;
+            }
+        }
+        if args.json {
+            match serde_json::to_string(&result.report) {
+                Ok(line) => {
+                    let code = emit(&(line + "\n"));
+                    if code != ExitCode::SUCCESS {
+                        return code;
+                    }
+                }
+                Err(e) => {
+                    eprintln!("socpilot: sim: {e}");
+                    return ExitCode::FAILURE;
+                }
+            }
+        }
+        reports.push(result.report);
+    }
+    if args.json {
+        return ExitCode::SUCCESS;
+    }
+    if args.compare {
+        return match serde_json::to_string_pretty(&reports) {
+            Ok(s) => emit(&(s + "\n")),
+            Err(e) => {
+                eprintln!("socpilot: sim: {e}");
+                ExitCode::FAILURE
+            }
+        };
+    }
+    emit(&render_table(&reports))
 }

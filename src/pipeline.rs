@@ -43,6 +43,8 @@ impl Preconditions {
 pub struct AltitudeInput {
     pub setpoint_m: f64,
     pub altitude_m: f64,
+    /// The autopilot's climb-rate estimate, when its telemetry carries one.
+    pub climb_mps: Option<f64>,
 }
 
 /// Everything a control tick needs besides the samples.
@@ -207,9 +209,10 @@ impl Pipeline {
                     let request = match self.mode {
                         ThrustMode::Setpoint => {
                             let alt = inputs.altitude.expect("checked by hold_reason");
-                            OutputRequest::thrust(self.altitude.update(
+                            OutputRequest::thrust(self.altitude.update_with_climb(
                                 alt.setpoint_m,
                                 alt.altitude_m,
+                                alt.climb_mps,
                                 dt,
                                 kb,
                             ))
@@ -314,6 +317,7 @@ mod tests {
             altitude: Some(AltitudeInput {
                 setpoint_m: 10.0,
                 altitude_m: 10.0,
+                climb_mps: None,
             }),
             current_output: None,
         }

@@ -528,14 +528,7 @@ fn cli_autopilot_only_serves_until_interrupted() {
 }
 
 #[test]
-fn cli_sim_without_autopilot_only_says_not_yet() {
-    let out = Command::new(env!("CARGO_BIN_EXE_socpilot"))
-        .arg("sim")
-        .output()
-        .unwrap();
-    assert_eq!(out.status.code(), Some(2));
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(stderr.contains("not yet"), "{stderr}");
+fn cli_autopilot_only_rejects_a_bad_connection_string() {
     let out = Command::new(env!("CARGO_BIN_EXE_socpilot"))
         .args(["sim", "--autopilot-only", "--listen", "carrier-pigeon:1"])
         .output()

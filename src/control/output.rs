@@ -271,7 +271,7 @@ impl Default for ThrustConfig {
             rate_hz: 20.0,
             min: 0.0,
             max: 0.9,
-            slew_per_s: 0.5,
+            slew_per_s: 3.0,
             feedforward: FeedforwardConfig::default(),
             rc: RcConfig::default(),
             pwm: PwmMap::default(),
@@ -579,9 +579,11 @@ mod tests {
 
     const DT: f64 = 0.05;
 
+    /// The slew rate these tests were written around.
     fn config(mode: ThrustMode) -> ThrustConfig {
         ThrustConfig {
             mode,
+            slew_per_s: 0.5,
             ..ThrustConfig::default()
         }
     }

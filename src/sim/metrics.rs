@@ -119,8 +119,13 @@ pub struct StepResponse {
     pub iae_m_s: f64,
 }
 
-/// Altitude-hold figures: error outside the windows after set-point steps,
-/// and each step's response inside its window.
+/// Altitude-hold figures: error of the true altitude outside the windows
+/// after set-point steps, and each step's response inside its window. A
+/// step is judged on the altitude the loop itself believes (truth plus the
+/// barometer's slow drift, without its white noise) relative to the steady
+/// error just before the step: the drift the loop cannot see shows in the
+/// hold error, and the step figures compare the loop's dynamics across the
+/// discharge.
 #[derive(Debug, Clone)]
 pub struct AltitudeMetrics {
     window_s: f64,
@@ -130,7 +135,13 @@ pub struct AltitudeMetrics {
     current: Option<(StepResponse, f64)>,
     setpoint: Option<f64>,
     last_t: Option<f64>,
+    /// Steady error before the step: a 10 s average of the hold error.
+    steady: f64,
+    step_offset: f64,
 }
+
+/// Averaging time of the steady error that a step is measured from.
+const STEADY_TAU_S: f64 = 10.0;
 
 impl AltitudeMetrics {
     /// Steps are judged over `window_s` after they happen; settled means
@@ -144,17 +155,22 @@ impl AltitudeMetrics {
             current: None,
             setpoint: None,
             last_t: None,
+            steady: 0.0,
+            step_offset: 0.0,
         }
     }
 
-    /// One sample of the true altitude against the set-point.
-    pub fn observe(&mut self, t: f64, setpoint_m: f64, altitude_m: f64) {
+    /// One sample of the true altitude against the set-point, with the
+    /// altitude as the loop believes it (`believed_m`; pass the truth when
+    /// the sensor has no drift).
+    pub fn observe(&mut self, t: f64, setpoint_m: f64, altitude_m: f64, believed_m: f64) {
         let dt = self.last_t.map_or(0.0, |l| (t - l).max(0.0));
         self.last_t = Some(t);
         if let Some(prev) = self.setpoint
             && (setpoint_m - prev).abs() > 1e-9
         {
             self.finish_step();
+            self.step_offset = self.steady;
             self.current = Some((
                 StepResponse {
                     at_s: t,
@@ -169,20 +185,33 @@ impl AltitudeMetrics {
         }
         self.setpoint = Some(setpoint_m);
         let e = altitude_m - setpoint_m;
+        let e_loop = believed_m - setpoint_m;
+        let offset = self.step_offset;
+        let mut holding = true;
         match &mut self.current {
             Some((step, last_outside)) if t - step.at_s <= self.window_s => {
-                step.iae_m_s += e.abs() * dt;
+                let rel = e_loop - offset;
+                step.iae_m_s += rel.abs() * dt;
                 let dir = (step.to_m - step.from_m).signum();
-                step.overshoot_m = step.overshoot_m.max(dir * e);
-                if e.abs() > self.band_m {
+                step.overshoot_m = step.overshoot_m.max(dir * rel);
+                if rel.abs() > self.band_m {
                     *last_outside = t;
                 }
+                holding = false;
             }
             Some(_) => {
                 self.finish_step();
                 self.hold.add(e);
             }
             None => self.hold.add(e),
+        }
+        if holding && e_loop.is_finite() {
+            let a = if self.hold.count() <= 1 {
+                1.0
+            } else {
+                1.0 - (-dt / STEADY_TAU_S).exp()
+            };
+            self.steady += a * (e_loop - self.steady);
         }
     }
 
@@ -264,14 +293,14 @@ mod tests {
         // Hold at 5 m with a 0.05 m offset, then a step to 6 m answered by
         // a first-order response with 5 s time constant and a 0.2 m bump.
         while t < 60.0 {
-            m.observe(t, 5.0, 5.05);
+            m.observe(t, 5.0, 5.05, 5.05);
             t += dt;
         }
         let t_step = t;
         while t < t_step + 60.0 {
             let s = t - t_step;
-            let alt = 5.0 + (1.0 - (-s / 5.0).exp()) + 0.2 * (-((s - 10.0) / 2.0).powi(2)).exp();
-            m.observe(t, 6.0, alt);
+            let alt = 5.05 + (1.0 - (-s / 5.0).exp()) + 0.2 * (-((s - 10.0) / 2.0).powi(2)).exp();
+            m.observe(t, 6.0, alt, alt);
             t += dt;
         }
         m.finish();

@@ -10,6 +10,8 @@ pub mod autopilot;
 pub mod endpoint;
 pub mod metrics;
 pub mod plot;
+pub mod report;
+pub mod scenario;
 pub mod sensors;
 pub mod trace;
 pub mod vehicle;

@@ -177,27 +177,44 @@ impl GaussMarkov {
     }
 }
 
-/// Barometer-like altitude: the truth plus a slowly wandering offset and
-/// white noise.
+/// Barometer-like altitude as an autopilot's estimator reports it: the
+/// truth plus a slowly wandering offset and the barometer's white noise,
+/// the noise smoothed by the estimator's fusion with the accelerometers
+/// (modelled as a first-order low-pass).
 #[derive(Debug, Clone)]
 pub struct Barometer {
     drift: GaussMarkov,
     noise_m: f64,
+    smoothed_noise: f64,
 }
+
+/// Time constant of the estimator's smoothing of barometer noise.
+const BARO_SMOOTHING_S: f64 = 0.1;
 
 impl Barometer {
     pub fn new(noise_m: f64, drift_m: f64, drift_tau_s: f64) -> Self {
         Self {
             drift: GaussMarkov::new(drift_m, drift_tau_s),
             noise_m: noise_m.max(0.0),
+            smoothed_noise: 0.0,
         }
+    }
+
+    /// The drift part of the last reading: what separates the altitude the
+    /// autopilot believes (less its white noise) from the truth.
+    pub fn drift_m(&self) -> f64 {
+        self.drift.value()
     }
 
     /// One reading of `altitude_m` after `dt` since the last.
     pub fn read<R: Rng>(&mut self, altitude_m: f64, dt: f64, rng: &mut R) -> f64 {
         let drift = self.drift.step(dt, rng);
         let n: f64 = StandardNormal.sample(rng);
-        altitude_m + drift + self.noise_m * n
+        if dt > 0.0 {
+            let a = 1.0 - (-dt / BARO_SMOOTHING_S).exp();
+            self.smoothed_noise += a * (self.noise_m * n - self.smoothed_noise);
+        }
+        altitude_m + drift + self.smoothed_noise
     }
 }
 

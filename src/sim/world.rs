@@ -41,6 +41,8 @@ pub struct WorldConfig {
     /// The truth pack equals its profile and the sensors have no gain or
     /// offset errors.
     pub ideal: bool,
+    /// The actuators sit on a thrust stand: the airframe does not move.
+    pub bench: bool,
 }
 
 impl Default for WorldConfig {
@@ -55,6 +57,7 @@ impl Default for WorldConfig {
             baro_drift_tau_s: 300.0,
             start_soc_pct: 100.0,
             ideal: false,
+            bench: false,
         }
     }
 }
@@ -97,6 +100,8 @@ pub struct WorldState {
     pub vertical: Vertical,
     /// What the autopilot's barometer reads.
     pub baro_altitude_m: f64,
+    /// The barometer's slow drift in that reading (no white noise).
+    pub baro_drift_m: f64,
     pub wind_mps: f64,
     /// Pack terminal voltage, current (positive discharging) and SOC (%).
     pub volts: f64,
@@ -117,6 +122,7 @@ pub struct World {
     load_bits: Arc<AtomicU64>,
     actuator: Actuator,
     motors: f64,
+    bench: bool,
     vehicle: Vehicle,
     gust: GaussMarkov,
     baro: Barometer,
@@ -175,6 +181,7 @@ impl World {
             load_bits,
             actuator: Actuator::new(model, cfg.actuator.clone()),
             motors,
+            bench: cfg.bench,
             vehicle: Vehicle::new(mass, &cfg.airframe),
             gust: GaussMarkov::new(cfg.gust_rms_mps, cfg.gust_tau_s),
             baro: Barometer::new(cfg.baro_noise_m, cfg.baro_drift_m, cfg.baro_drift_tau_s),
@@ -183,6 +190,7 @@ impl World {
                 t: Seconds(0.0),
                 vertical: Vertical::default(),
                 baro_altitude_m: 0.0,
+                baro_drift_m: 0.0,
                 wind_mps: 0.0,
                 volts: truth.volts.0,
                 amps: 0.0,
@@ -229,12 +237,17 @@ impl World {
         self.clock.sleep_until(Seconds(t));
         let truth = self.chip.advance_to(Seconds(t));
         let wind = self.gust.step(dt, &mut self.rng);
-        let vertical = self.vehicle.step(dt, per_motor * self.motors, wind);
+        let vertical = if self.bench {
+            self.vehicle.state()
+        } else {
+            self.vehicle.step(dt, per_motor * self.motors, wind)
+        };
         let baro = self.baro.read(vertical.altitude_m, dt, &mut self.rng);
         self.state = WorldState {
             t: Seconds(t),
             vertical,
             baro_altitude_m: baro,
+            baro_drift_m: self.baro.drift_m(),
             wind_mps: wind,
             volts: truth.volts.0,
             amps: truth.amps.0,

@@ -1,0 +1,58 @@
+//! The simulator's comparison table: every mode on the same seed and
+//! world, side by side.
+
+use crate::sim::scenario::RunReport;
+
+fn cell(v: Option<f64>, precision: usize) -> String {
+    match v {
+        Some(x) => format!("{x:.precision$}"),
+        None => "-".to_string(),
+    }
+}
+
+/// A plain-text table of `reports` (one row per run).
+pub fn render_table(reports: &[RunReport]) -> String {
+    let mut s = String::new();
+    if let Some(first) = reports.first() {
+        s.push_str(&format!(
+            "scenario {}, battery {}, seed {}\n",
+            first.scenario, first.battery, first.seed
+        ));
+    }
+    s.push_str(&format!(
+        "{:<12} {:>9} {:>9} | {:>9} {:>9} {:>7} | {:>8} {:>8} | {:>7} | {:>8} {:>9}\n",
+        "mode",
+        "thrust e%",
+        "thr rms%",
+        "alt max m",
+        "alt rms m",
+        "consist",
+        "soc max",
+        "soc rms",
+        "end soc",
+        "sim min",
+        "speed x"
+    ));
+    for r in reports {
+        s.push_str(&format!(
+            "{:<12} {:>9} {:>9} | {:>9} {:>9} {:>7} | {:>8} {:>8} | {:>7.1} | {:>8.1} {:>9.0}\n",
+            r.mode,
+            cell(r.thrust_error_pct, 2),
+            cell(r.thrust_rms_pct, 2),
+            cell(r.alt_max_abs_err_m, 3),
+            cell(r.alt_rms_err_m, 3),
+            cell(r.alt_consistency, 3),
+            cell(r.soc_max_abs_err_pp, 2),
+            cell(r.soc_rms_err_pp, 2),
+            r.final_soc_pct,
+            r.sim_s / 60.0,
+            r.speedup(),
+        ));
+    }
+    s.push_str(
+        "thrust e%: the paper's bench metric RMS(EMA(thrust) - T_ref)/T_ref; alt: true altitude \
+         against the set-point outside the 30 s after each step; consist: largest step IAE over \
+         the smallest; soc: socpilot's estimate against the truth, pp\n",
+    );
+    s
+}

@@ -1,0 +1,726 @@
+//! Lockstep scenarios: the world, the fake autopilot and socpilot's real
+//! pipeline (sampler on the simulated AD7997, estimator, kb, output modes)
+//! step together in one loop, with no sockets and no wall clock, so a run
+//! is deterministic for a given seed. Commands cross between socpilot and
+//! the autopilot as real MAVLink messages built by the link layer.
+
+use std::time::Instant;
+
+use mavlink::MavHeader;
+use mavlink::dialects::common::MavMessage;
+use serde::Serialize;
+
+use crate::battery::estimator::SocStatus;
+use crate::config::Settings;
+use crate::control::ThrustMode;
+use crate::hw::sampler::{Sampler, SamplerEvent};
+use crate::link::ids::{ComponentId, Identity, SystemId};
+use crate::link::messages::{
+    AttitudeHold, CommandContext, CopterMode, MessageInterval, ParamId, command_message,
+    param_request_read, params, set_message_interval,
+};
+use crate::link::tracker::{AutopilotTracker, TrackerConfig};
+use crate::pipeline::{AltitudeInput, Pipeline, TickInputs};
+use crate::sim::actuator::ActuatorModel;
+use crate::sim::autopilot::{AutopilotConfig, AutopilotCore, AutopilotSensors};
+use crate::sim::metrics::{AltitudeMetrics, BenchThrustError, ErrorStats, StepResponse};
+use crate::sim::trace::TraceRow;
+use crate::sim::world::{World, WorldConfig};
+use crate::units::Seconds;
+
+/// The runs `socpilot sim --scenario` offers.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum ScenarioKind {
+    /// The paper's bench test: a constant thrust set-point on one actuator
+    /// from 100 % to 10 % SOC.
+    Bench,
+    /// The paper's flight: take off to 5 m, hold with a 1 m step every
+    /// 3 minutes until 10 % SOC.
+    Hover,
+    /// Constant 55 % throttle until the loaded voltage falls below 3.0 V
+    /// per cell (the characterisation run; its CSV feeds calibration).
+    Discharge,
+    /// 1 min at 50 % throttle, 1 min off, until the loaded voltage falls
+    /// below 3.25 V per cell (the OCV mapping run).
+    Square,
+}
+
+/// Who compensates the battery, if anyone.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum SimMode {
+    /// The classical baseline: the autopilot's own PID + constant
+    /// feed-forward (or the pilot's constant throttle on the bench).
+    Off,
+    /// The autopilot's PX4-style voltage scaling of thrust
+    /// (× V_charged / (V_cell + R·I), clamped to [1, 1.3]).
+    Px4,
+    /// socpilot runs eq. 15 and sends SET_ATTITUDE_TARGET thrust in
+    /// GUIDED_NOGPS.
+    Setpoint,
+    /// socpilot writes the autopilot's hover thrust MOT_THST_HOVER = base·kb.
+    Feedforward,
+    /// socpilot overrides the throttle channel: PWM map of base·kb.
+    Rc,
+}
+
+impl SimMode {
+    /// The modes that make sense in `scenario`, baselines first.
+    pub fn for_scenario(scenario: ScenarioKind) -> &'static [SimMode] {
+        match scenario {
+            ScenarioKind::Bench => &[SimMode::Off, SimMode::Px4, SimMode::Rc],
+            ScenarioKind::Hover => &[
+                SimMode::Off,
+                SimMode::Px4,
+                SimMode::Feedforward,
+                SimMode::Setpoint,
+            ],
+            ScenarioKind::Discharge | ScenarioKind::Square => &[SimMode::Off],
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            SimMode::Off => "off",
+            SimMode::Px4 => "px4",
+            SimMode::Setpoint => "setpoint",
+            SimMode::Feedforward => "feedforward",
+            SimMode::Rc => "rc",
+        }
+    }
+}
+
+impl ScenarioKind {
+    pub fn name(self) -> &'static str {
+        match self {
+            ScenarioKind::Bench => "bench",
+            ScenarioKind::Hover => "hover",
+            ScenarioKind::Discharge => "discharge",
+            ScenarioKind::Square => "square",
+        }
+    }
+}
+
+/// Why a scenario could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum ScenarioError {
+    #[error("mode {mode} does not apply to the {scenario} scenario (use one of: {allowed})")]
+    ModeNotApplicable {
+        mode: &'static str,
+        scenario: &'static str,
+        allowed: String,
+    },
+    #[error("invalid simulation setting {0}")]
+    Invalid(#[from] crate::validate::FieldError),
+}
+
+/// One run's settings.
+#[derive(Debug, Clone)]
+pub struct RunOptions {
+    pub scenario: ScenarioKind,
+    pub mode: SimMode,
+    /// socpilot's configuration and the pack profile (packs in parallel
+    /// already applied).
+    pub settings: Settings,
+    pub world: WorldConfig,
+    pub seed: u64,
+    /// Cut the scenario short after this much simulated time.
+    pub max_duration_s: Option<f64>,
+    /// Physics rate of the world and the autopilot.
+    pub physics_hz: f64,
+    /// Interval of the logged time series (0: none).
+    pub trace_interval_s: f64,
+}
+
+impl RunOptions {
+    /// The scenario's defaults on `settings`: gusts only in the hover
+    /// flight, one actuator clamped to a thrust stand for bench runs.
+    pub fn new(scenario: ScenarioKind, mode: SimMode, mut settings: Settings, seed: u64) -> Self {
+        let mut world = WorldConfig::default();
+        let current = &mut settings.config.adc.current;
+        if scenario == ScenarioKind::Hover && current.range_a < FLIGHT_SENSOR_RANGE_A {
+            // Six motors draw about 60 A: the paper's flight used a 150 A
+            // hall sensor, not the bench's 50 A part.
+            tracing::info!(
+                "hover: current sensor {} mV/A (±{} A) cannot carry the flight current; \
+                 simulating a 13.3 mV/A, ±150 A sensor as in the paper's flight",
+                current.sensitivity_mv_per_a,
+                current.range_a
+            );
+            current.sensitivity_mv_per_a = 13.3;
+            current.range_a = FLIGHT_SENSOR_RANGE_A;
+        }
+        if scenario != ScenarioKind::Hover {
+            world.gust_rms_mps = 0.0;
+            world.bench = true;
+            world.airframe.motors = 1;
+        }
+        Self {
+            scenario,
+            mode,
+            settings,
+            world,
+            seed,
+            max_duration_s: None,
+            physics_hz: 512.0,
+            trace_interval_s: 0.1,
+        }
+    }
+}
+
+/// The figures of one run (the `--json` object).
+#[derive(Debug, Clone, Serialize)]
+pub struct RunReport {
+    pub scenario: &'static str,
+    pub battery: String,
+    pub mode: &'static str,
+    pub seed: u64,
+    /// The paper's bench metric e (EMA, %); bench only.
+    pub thrust_error_pct: Option<f64>,
+    /// Plain RMS thrust error against the reference, %; bench only.
+    pub thrust_rms_pct: Option<f64>,
+    /// Altitude error outside the 30 s after each step, m; hover only.
+    pub alt_max_abs_err_m: Option<f64>,
+    pub alt_rms_err_m: Option<f64>,
+    /// Largest step IAE over the smallest; hover only.
+    pub alt_consistency: Option<f64>,
+    /// socpilot's SOC estimate against the truth, percentage points.
+    pub soc_max_abs_err_pp: Option<f64>,
+    pub soc_rms_err_pp: Option<f64>,
+    pub final_soc_pct: f64,
+    pub sim_s: f64,
+    pub wall_s: f64,
+    /// Per set-point step (hover).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub steps: Vec<StepResponse>,
+}
+
+impl RunReport {
+    /// Simulated seconds per wall-clock second.
+    pub fn speedup(&self) -> f64 {
+        self.sim_s / self.wall_s.max(1e-9)
+    }
+}
+
+/// A finished run: its figures and, if asked for, its time series.
+#[derive(Debug, Clone)]
+pub struct RunResult {
+    pub report: RunReport,
+    pub trace: Vec<TraceRow>,
+}
+
+/// The bench scenario's thrust reference: the paper's 900 g (Zippy) and
+/// 1100 g (MaxAmps); 1000 g for other packs.
+pub fn bench_reference_g(profile_name: &str) -> f64 {
+    if profile_name.starts_with("zippy") {
+        900.0
+    } else if profile_name.starts_with("maxamps") {
+        1100.0
+    } else {
+        1000.0
+    }
+}
+
+/// The throttle at which the actuator gives `thrust_g` at `volts`.
+fn throttle_for(model: &ActuatorModel, thrust_g: f64, volts: f64) -> f64 {
+    let (mut lo, mut hi) = (0.0, 1.0);
+    for _ in 0..60 {
+        let mid = 0.5 * (lo + hi);
+        if model.static_thrust_g(mid, volts) < thrust_g {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    0.5 * (lo + hi)
+}
+
+/// Range of the current sensor the hover flight needs, A.
+const FLIGHT_SENSOR_RANGE_A: f64 = 150.0;
+
+/// Scenario timeline constants.
+const REST_BEFORE_S: f64 = 5.0;
+const TAKEOFF_ALT_M: f64 = 5.0;
+const STEP_EVERY_S: f64 = 180.0;
+const STEP_SIZE_M: f64 = 1.0;
+const STEP_WINDOW_S: f64 = 30.0;
+const SETTLE_BAND_M: f64 = 0.1;
+const END_SOC_PCT: f64 = 10.0;
+/// Rate of the altitude stream socpilot asks for in set-point mode.
+const ALTITUDE_STREAM_HZ: f64 = 50.0;
+
+/// The companion computer: socpilot.
+const COMPANION: Identity = Identity::new(SystemId(1), ComponentId::ONBOARD_COMPUTER);
+
+/// Runs one scenario to its end.
+pub fn run(opts: &RunOptions) -> Result<RunResult, ScenarioError> {
+    let allowed = SimMode::for_scenario(opts.scenario);
+    if !allowed.contains(&opts.mode) {
+        return Err(ScenarioError::ModeNotApplicable {
+            mode: opts.mode.name(),
+            scenario: opts.scenario.name(),
+            allowed: allowed
+                .iter()
+                .map(|m| m.name())
+                .collect::<Vec<_>>()
+                .join(", "),
+        });
+    }
+    opts.world.validate()?;
+    let wall = Instant::now();
+    let mut r = Runner::new(opts)?;
+    r.run();
+    let mut result = r.finish();
+    result.report.wall_s = wall.elapsed().as_secs_f64();
+    Ok(result)
+}
+
+struct Runner<'a> {
+    opts: &'a RunOptions,
+    world: World,
+    sampler: Sampler<
+        crate::sim::ad7997::SimAd7997<std::sync::Arc<crate::hw::clock::ManualClock>>,
+        std::sync::Arc<crate::hw::clock::ManualClock>,
+    >,
+    pipeline: Pipeline,
+    autopilot: AutopilotCore,
+    tracker: AutopilotTracker,
+    ap_header: MavHeader,
+    companion_header: MavHeader,
+    ctx: CommandContext,
+    required_mode: Option<u32>,
+    dt: f64,
+    t: f64,
+    throttle: f64,
+    next_tick: f64,
+    tick_period: f64,
+    next_trace: f64,
+    // Scenario state.
+    setpoint_m: f64,
+    takeoff_done_at: Option<f64>,
+    last_kb: f64,
+    last_soc_est: f64,
+    bench_ref_g: f64,
+    pilot_throttle: f64,
+    // Metrics.
+    thrust: Option<BenchThrustError>,
+    altitude: AltitudeMetrics,
+    soc: ErrorStats,
+    trace: Vec<TraceRow>,
+    done: bool,
+}
+
+impl<'a> Runner<'a> {
+    fn new(opts: &'a RunOptions) -> Result<Self, ScenarioError> {
+        let mut settings = opts.settings.clone();
+        let profile = settings.profile.clone();
+        let (world, chip) = World::new(&profile, &settings.config.adc, &opts.world, opts.seed);
+        let model = ActuatorModel::new(profile.actuator());
+        let bench_ref_g = bench_reference_g(profile.name());
+        // The full pack's voltage the moment it carries the bench load (the
+        // series resistance's sag; the RC pairs have not charged yet): what
+        // a PWM sweep on a full pack sees.
+        let full_v = {
+            let el = crate::battery::model::PackModel::new(&profile, opts.world.mismatch())
+                .elements(opts.world.start_soc_pct / 100.0);
+            let mut v = el.e0;
+            for _ in 0..20 {
+                let throttle = throttle_for(&model, bench_ref_g, v);
+                let thrust = model.static_thrust_g(throttle, v);
+                v = el.e0 - model.current_a(thrust, v) * el.rs;
+            }
+            v
+        };
+
+        // socpilot's output mode for this run.
+        let thrust_mode = match opts.mode {
+            SimMode::Off | SimMode::Px4 => ThrustMode::Off,
+            SimMode::Setpoint => ThrustMode::Setpoint,
+            SimMode::Feedforward => ThrustMode::Feedforward,
+            SimMode::Rc => ThrustMode::Rc,
+        };
+        let c = &mut settings.config;
+        c.thrust.mode = thrust_mode;
+        if opts.mode == SimMode::Rc {
+            // The bench: base thrust is the reference, and the PWM map is
+            // the one measured on a full pack (as Table 1's 1006 g at
+            // 1.54 ms implies), which differs from the bench-supply map by
+            // (V_full / V_ref)^n.
+            c.thrust.rc.base_thrust_g = bench_ref_g;
+            let scale = model.static_thrust_g(0.55, full_v)
+                / model.static_thrust_g(0.55, profile.actuator().reference_v);
+            c.thrust.pwm.a_ms_per_g /= scale;
+            c.thrust.pwm.min_ms = crate::sim::actuator::ESC_MIN_MS;
+            c.thrust.pwm.max_ms = crate::sim::actuator::ESC_MAX_MS;
+        }
+        if opts.mode == SimMode::Setpoint {
+            c.thrust.rate_hz = ALTITUDE_STREAM_HZ;
+        }
+        let sampler = Sampler::new(
+            chip,
+            &c.adc,
+            &c.sampling,
+            profile.cells(),
+            world.clock().clone(),
+        )?;
+        let pipeline = Pipeline::new(&settings);
+
+        let mut ap_cfg = AutopilotConfig {
+            companion_system: COMPANION.system,
+            ..AutopilotConfig::default()
+        };
+        // The autopilot's own loop is tuned like socpilot's eq. 15 on a full
+        // pack, so the modes differ only in how they treat the battery.
+        let alt = &settings.config.altitude;
+        ap_cfg.params.alt_p = alt.kp;
+        ap_cfg.params.alt_i = alt.ki;
+        ap_cfg.params.alt_d = alt.kd;
+        ap_cfg.params.alt_imax = alt.integral_limit;
+        ap_cfg.params.mot_thst_hover = alt.kff;
+        ap_cfg.params.bat_n_cells = u8::try_from(profile.cells()).unwrap_or(u8::MAX);
+        ap_cfg.params.batt_capacity_mah = profile.capacity_ah() * 1000.0;
+        if opts.mode == SimMode::Px4 {
+            ap_cfg.params.mc_bat_scale_en = true;
+        }
+        if opts.mode == SimMode::Setpoint {
+            ap_cfg.params.guid_options = crate::link::messages::GUID_OPTIONS_THRUST_AS_THRUST;
+        }
+        if opts.mode == SimMode::Rc {
+            // RC overrides are accepted from the ground station's id only:
+            // the installation names the companion as that station.
+            ap_cfg.params.sysid_mygcs = COMPANION.system.get();
+        }
+        let autopilot = AutopilotCore::new(ap_cfg);
+        let ap_id = autopilot.identity();
+        let tracker = AutopilotTracker::new(TrackerConfig::new(ap_id.system));
+        let required_mode = match opts.mode {
+            SimMode::Setpoint => Some(CopterMode::GuidedNoGps.custom_mode()),
+            SimMode::Rc => Some(CopterMode::Stabilize.custom_mode()),
+            _ => None,
+        };
+        let hover_param = settings
+            .config
+            .thrust
+            .feedforward
+            .param_name
+            .as_deref()
+            .and_then(|n| ParamId::new(n).ok())
+            .unwrap_or(params::MOT_THST_HOVER);
+        let pilot_throttle = match opts.scenario {
+            ScenarioKind::Bench => throttle_for(&model, bench_ref_g, full_v),
+            ScenarioKind::Discharge => 0.55,
+            ScenarioKind::Square => 0.5,
+            ScenarioKind::Hover => 0.0,
+        };
+        let thrust =
+            (opts.scenario == ScenarioKind::Bench).then(|| BenchThrustError::paper(bench_ref_g));
+        Ok(Self {
+            opts,
+            world,
+            sampler,
+            pipeline,
+            autopilot,
+            tracker,
+            ap_header: ap_id.header(),
+            companion_header: COMPANION.header(),
+            ctx: CommandContext {
+                target: ap_id,
+                hover_param,
+                time_boot_ms: 0,
+                attitude: AttitudeHold::ZeroRates,
+            },
+            required_mode,
+            dt: 1.0 / opts.physics_hz,
+            t: 0.0,
+            throttle: 0.0,
+            next_tick: 0.0,
+            tick_period: 1.0 / settings.config.thrust.rate_hz,
+            next_trace: 0.0,
+            setpoint_m: TAKEOFF_ALT_M,
+            takeoff_done_at: None,
+            last_kb: 1.0,
+            last_soc_est: f64::NAN,
+            bench_ref_g,
+            pilot_throttle,
+            thrust,
+            altitude: AltitudeMetrics::new(STEP_WINDOW_S, SETTLE_BAND_M),
+            soc: ErrorStats::default(),
+            trace: Vec::new(),
+            done: false,
+        })
+    }
+
+    /// A message from socpilot to the autopilot; the replies go back to
+    /// socpilot's tracker.
+    fn send(&mut self, msg: &MavMessage) {
+        let now = Seconds(self.t);
+        let replies = self.autopilot.handle(now, &self.companion_header, msg);
+        for reply in &replies {
+            self.tracker.update(now, &self.ap_header, reply);
+        }
+    }
+
+    /// What socpilot asks of the autopilot when it connects.
+    fn connect(&mut self) {
+        let target = self.ctx.target;
+        if self.opts.mode == SimMode::Setpoint {
+            // GLOBAL_POSITION_INT (id 33) fast enough for eq. 15.
+            let every = std::time::Duration::from_secs_f64(1.0 / ALTITUDE_STREAM_HZ);
+            self.send(&set_message_interval(
+                target,
+                33,
+                MessageInterval::Every(every),
+            ));
+        }
+        if self.opts.mode == SimMode::Feedforward {
+            let id = self.ctx.hover_param;
+            self.send(&param_request_read(target, &id));
+        }
+    }
+
+    fn run(&mut self) {
+        self.connect();
+        let now = Seconds(0.0);
+        match self.opts.scenario {
+            ScenarioKind::Hover => {}
+            _ => {
+                // Thrust stand: STABILIZE, the pilot's stick at the
+                // scenario's throttle once the pack has rested.
+                self.autopilot.set_mode(now, CopterMode::Stabilize);
+            }
+        }
+        while !self.done {
+            self.step();
+        }
+        self.altitude.finish();
+    }
+
+    fn step(&mut self) {
+        let dt = self.dt;
+        self.t += dt;
+        let now = Seconds(self.t);
+        let state = *self.world.step(dt, self.throttle);
+
+        // socpilot's sampler on the simulated chip.
+        while self.sampler.next_due().0 <= self.t + 1e-12 {
+            for ev in self.sampler.step() {
+                if let SamplerEvent::Sample { sample, .. } = ev {
+                    self.pipeline.on_sample(&sample);
+                }
+            }
+        }
+
+        self.scenario_events(&state);
+
+        // The autopilot flies.
+        let sensors = AutopilotSensors {
+            altitude_m: state.baro_altitude_m,
+            climb_rate_mps: state.vertical.climb_mps,
+            battery_v: state.volts,
+            battery_a: state.amps,
+        };
+        self.throttle = self.autopilot.step(now, dt, &sensors);
+        for msg in self.autopilot.telemetry(now) {
+            self.tracker.update(now, &self.ap_header, &msg);
+        }
+
+        // socpilot's control tick.
+        if self.t + 1e-12 >= self.next_tick {
+            self.next_tick += self.tick_period;
+            self.control_tick(now);
+        }
+
+        self.observe(&state);
+        self.check_end(&state);
+    }
+
+    fn scenario_events(&mut self, state: &crate::sim::world::WorldState) {
+        let now = Seconds(self.t);
+        let t = self.t;
+        match self.opts.scenario {
+            ScenarioKind::Hover => {
+                if t >= REST_BEFORE_S && !self.autopilot.armed() && self.takeoff_done_at.is_none() {
+                    let _ = self.autopilot.arm(now);
+                    self.autopilot.set_mode(now, CopterMode::AltHold);
+                    self.autopilot.set_altitude_target(TAKEOFF_ALT_M);
+                }
+                if self.takeoff_done_at.is_none()
+                    && self.autopilot.armed()
+                    && (state.vertical.altitude_m - TAKEOFF_ALT_M).abs() < 0.2
+                    && state.vertical.climb_mps.abs() < 0.2
+                {
+                    self.takeoff_done_at = Some(t);
+                    if self.opts.mode == SimMode::Setpoint {
+                        self.autopilot.set_mode(now, CopterMode::GuidedNoGps);
+                        self.autopilot.set_altitude_target(self.setpoint_m);
+                    }
+                }
+                if let Some(t0) = self.takeoff_done_at {
+                    let k = ((t - t0) / STEP_EVERY_S).floor();
+                    let sp = if (k as i64) % 2 == 1 {
+                        TAKEOFF_ALT_M + STEP_SIZE_M
+                    } else {
+                        TAKEOFF_ALT_M
+                    };
+                    if sp != self.setpoint_m {
+                        self.setpoint_m = sp;
+                        self.autopilot.set_altitude_target(sp);
+                    }
+                }
+            }
+            ScenarioKind::Bench | ScenarioKind::Discharge => {
+                if t >= REST_BEFORE_S && !self.autopilot.armed() {
+                    let _ = self.autopilot.arm(now);
+                    self.autopilot.set_pilot_throttle(self.pilot_throttle);
+                }
+            }
+            ScenarioKind::Square => {
+                if t >= REST_BEFORE_S {
+                    if !self.autopilot.armed() {
+                        let _ = self.autopilot.arm(now);
+                    }
+                    let on = (((t - REST_BEFORE_S) / 60.0).floor() as i64) % 2 == 0;
+                    self.autopilot
+                        .set_pilot_throttle(if on { self.pilot_throttle } else { 0.0 });
+                }
+            }
+        }
+    }
+
+    fn control_tick(&mut self, now: Seconds) {
+        let altitude = self
+            .tracker
+            .altitude(now, Seconds(0.5))
+            .map(|a| AltitudeInput {
+                setpoint_m: self.setpoint_m,
+                altitude_m: a.altitude_m,
+                climb_mps: a.climb_mps,
+            });
+        let current_output = match self.opts.mode {
+            SimMode::Setpoint => self.tracker.throttle(now, Seconds(1.0)),
+            SimMode::Feedforward => self
+                .tracker
+                .param(&self.ctx.hover_param)
+                .map(|p| f64::from(p.value)),
+            SimMode::Rc => None,
+            SimMode::Off | SimMode::Px4 => None,
+        };
+        // In set-point mode socpilot engages only once airborne in guided.
+        let mut pre = self.tracker.preconditions(now, self.required_mode);
+        if self.opts.scenario == ScenarioKind::Hover && self.takeoff_done_at.is_none() {
+            pre.mode_ok = false;
+        }
+        let out = self.pipeline.tick(&TickInputs {
+            now,
+            preconditions: pre,
+            altitude,
+            current_output,
+        });
+        self.last_kb = out.kb;
+        self.last_soc_est = if out.estimate.status == SocStatus::Unknown {
+            f64::NAN
+        } else {
+            out.estimate.soc.0
+        };
+        if let Some(cmd) = out.command {
+            self.ctx.time_boot_ms = (now.0 * 1000.0) as u32;
+            if let Ok(msg) = command_message(&cmd, &self.ctx) {
+                self.send(&msg);
+            }
+        }
+    }
+
+    fn observe(&mut self, state: &crate::sim::world::WorldState) {
+        let t = self.t;
+        if let Some(m) = &mut self.thrust
+            && t >= REST_BEFORE_S + 5.0
+        {
+            m.observe(t, state.thrust_total_g);
+        }
+        if let Some(t0) = self.takeoff_done_at
+            && t > t0
+        {
+            self.altitude.observe(
+                t,
+                self.setpoint_m,
+                state.vertical.altitude_m,
+                state.vertical.altitude_m + state.baro_drift_m,
+            );
+        }
+        if self.last_soc_est.is_finite() && t >= REST_BEFORE_S {
+            self.soc.add(self.last_soc_est - state.soc_pct);
+        }
+        if self.opts.trace_interval_s > 0.0 && t + 1e-12 >= self.next_trace {
+            self.next_trace += self.opts.trace_interval_s;
+            let setpoint = match self.opts.scenario {
+                ScenarioKind::Hover => {
+                    if self.takeoff_done_at.is_some() || self.autopilot.armed() {
+                        self.autopilot.altitude_target()
+                    } else {
+                        f64::NAN
+                    }
+                }
+                ScenarioKind::Bench => self.bench_ref_g,
+                _ => f64::NAN,
+            };
+            self.trace.push(TraceRow {
+                time_s: t,
+                soc_true_pct: state.soc_pct,
+                soc_est_pct: self.last_soc_est,
+                kb: self.last_kb,
+                voltage_v: state.volts,
+                current_a: state.amps,
+                thrust_command: self.throttle,
+                thrust_g: state.thrust_total_g,
+                altitude_m: state.vertical.altitude_m,
+                setpoint,
+            });
+        }
+    }
+
+    fn check_end(&mut self, state: &crate::sim::world::WorldState) {
+        let cells = f64::from(self.opts.settings.profile.cells());
+        let loaded = state.amps > 1.0;
+        let end = match self.opts.scenario {
+            ScenarioKind::Bench | ScenarioKind::Hover => state.soc_pct <= END_SOC_PCT,
+            ScenarioKind::Discharge => loaded && state.volts / cells < 3.0,
+            ScenarioKind::Square => loaded && state.volts / cells < 3.25,
+        };
+        let cut = self.opts.max_duration_s.is_some_and(|d| self.t >= d);
+        // A run that can never end (a pack that never drains) stops at
+        // 6 simulated hours.
+        if end || cut || self.t > 6.0 * 3600.0 {
+            self.done = true;
+        }
+    }
+
+    fn finish(self) -> RunResult {
+        let hover = self.opts.scenario == ScenarioKind::Hover;
+        let report = RunReport {
+            scenario: self.opts.scenario.name(),
+            battery: format!(
+                "{} x{}",
+                self.opts.settings.profile.name(),
+                self.opts.settings.profile.spec.packs_parallel
+            ),
+            mode: self.opts.mode.name(),
+            seed: self.opts.seed,
+            thrust_error_pct: self.thrust.as_ref().and_then(|m| m.ema_rms_pct()),
+            thrust_rms_pct: self.thrust.as_ref().and_then(|m| m.plain_rms_pct()),
+            alt_max_abs_err_m: hover.then(|| self.altitude.hold().max_abs()).flatten(),
+            alt_rms_err_m: hover.then(|| self.altitude.hold().rms()).flatten(),
+            alt_consistency: hover.then(|| self.altitude.consistency()).flatten(),
+            soc_max_abs_err_pp: self.soc.max_abs(),
+            soc_rms_err_pp: self.soc.rms(),
+            final_soc_pct: self.world.state().soc_pct,
+            sim_s: self.t,
+            wall_s: 0.0,
+            steps: self.altitude.steps().to_vec(),
+        };
+        RunResult {
+            report,
+            trace: self.trace,
+        }
+    }
+}
