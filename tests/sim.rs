@@ -1,0 +1,193 @@
+//! The simulator end to end: short scenarios through the library and the
+//! binary, determinism, and the output files.
+
+use std::process::Command;
+
+use socpilot::battery::profile::Profile;
+use socpilot::config::Config;
+use socpilot::sim::scenario::{RunOptions, ScenarioKind, SimMode, run};
+
+fn settings(profile: &str, parallel: u32) -> socpilot::config::Settings {
+    let mut s = Config::defaults();
+    let mut spec = Profile::builtin(profile).unwrap().spec;
+    spec.packs_parallel = parallel;
+    s.profile = Profile::from_spec(spec).unwrap();
+    s
+}
+
+fn short(scenario: ScenarioKind, mode: SimMode, seed: u64, minutes: f64) -> RunOptions {
+    let (profile, parallel) = match scenario {
+        ScenarioKind::Hover => ("maxamps-11000-4s", 2),
+        _ => ("zippy-5000-4s", 1),
+    };
+    let mut o = RunOptions::new(scenario, mode, settings(profile, parallel), seed);
+    o.max_duration_s = Some(minutes * 60.0);
+    o
+}
+
+#[test]
+fn a_short_hover_takes_off_and_holds_in_every_mode() {
+    for &mode in SimMode::for_scenario(ScenarioKind::Hover) {
+        let r = run(&short(ScenarioKind::Hover, mode, 3, 4.0))
+            .unwrap()
+            .report;
+        let max = r.alt_max_abs_err_m.expect("airborne");
+        assert!(max < 1.0, "{mode:?}: {r:?}");
+        assert!(r.alt_rms_err_m.unwrap() < 0.4, "{mode:?}: {r:?}");
+        // One set-point step (at 3 min) was flown and measured.
+        assert_eq!(r.steps.len(), 1, "{mode:?}: {r:?}");
+        assert!(r.soc_max_abs_err_pp.unwrap() < 1.5, "{mode:?}: {r:?}");
+        assert!(r.final_soc_pct < 100.0 && r.final_soc_pct > 70.0);
+        assert!(r.thrust_error_pct.is_none());
+    }
+}
+
+#[test]
+fn runs_are_deterministic_for_a_seed() {
+    let a = run(&short(ScenarioKind::Hover, SimMode::Setpoint, 5, 1.5)).unwrap();
+    let b = run(&short(ScenarioKind::Hover, SimMode::Setpoint, 5, 1.5)).unwrap();
+    let c = run(&short(ScenarioKind::Hover, SimMode::Setpoint, 6, 1.5)).unwrap();
+    // NaN marks "unknown" in the trace, so compare the printed rows.
+    let rows = |r: &socpilot::sim::scenario::RunResult| format!("{:?}", r.trace);
+    assert!(rows(&a) == rows(&b), "same seed, different runs");
+    assert_eq!(a.report.alt_rms_err_m, b.report.alt_rms_err_m);
+    assert!(rows(&a) != rows(&c), "another seed, the same run");
+}
+
+#[test]
+fn the_bench_compensation_beats_the_constant_throttle() {
+    // Ten minutes of the Zippy bench: the uncompensated thrust has already
+    // fallen several percent; socpilot's RC override holds it.
+    let off = run(&short(ScenarioKind::Bench, SimMode::Off, 1, 10.0))
+        .unwrap()
+        .report;
+    let rc = run(&short(ScenarioKind::Bench, SimMode::Rc, 1, 10.0)).unwrap();
+    let rc_err = rc.report.thrust_rms_pct.unwrap();
+    assert!(rc_err < 3.0, "{:?}", rc.report);
+    assert!(
+        off.thrust_rms_pct.unwrap() > 2.0 * rc_err,
+        "{off:?} vs {:?}",
+        rc.report
+    );
+    // kb rose with the discharge.
+    let last = rc.trace.last().unwrap();
+    assert!(last.kb > 1.02, "{last:?}");
+}
+
+#[test]
+fn modes_that_do_not_apply_are_refused() {
+    let e = run(&short(ScenarioKind::Hover, SimMode::Rc, 1, 1.0)).unwrap_err();
+    assert!(e.to_string().contains("does not apply"), "{e}");
+    let e = run(&short(ScenarioKind::Bench, SimMode::Setpoint, 1, 1.0)).unwrap_err();
+    assert!(e.to_string().contains("bench"), "{e}");
+}
+
+#[test]
+fn the_square_run_rests_and_the_discharge_run_logs() {
+    let sq = run(&short(ScenarioKind::Square, SimMode::Off, 1, 3.0)).unwrap();
+    // One minute on, one off: current both above 5 A and near zero.
+    assert!(sq.trace.iter().any(|r| r.current_a > 5.0));
+    assert!(
+        sq.trace
+            .iter()
+            .any(|r| r.time_s > 70.0 && r.current_a.abs() < 0.5)
+    );
+    let d = run(&short(ScenarioKind::Discharge, SimMode::Off, 1, 2.0)).unwrap();
+    let loaded: Vec<_> = d.trace.iter().filter(|r| r.time_s > 10.0).collect();
+    assert!(
+        loaded
+            .iter()
+            .all(|r| r.current_a > 5.0 && r.thrust_g > 500.0)
+    );
+}
+
+fn socpilot(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_socpilot"))
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+#[test]
+fn cli_json_csv_and_plot() {
+    let dir = tempfile::tempdir().unwrap();
+    let csv = dir.path().join("run.csv");
+    let svg = dir.path().join("run.svg");
+    let out = socpilot(&[
+        "sim",
+        "--mode",
+        "setpoint",
+        "--duration-min",
+        "1",
+        "--json",
+        "--csv",
+        csv.to_str().unwrap(),
+        "--plot",
+        svg.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let v: serde_json::Value = serde_json::from_str(stdout.trim()).unwrap();
+    for key in [
+        "scenario",
+        "battery",
+        "mode",
+        "seed",
+        "thrust_error_pct",
+        "thrust_rms_pct",
+        "alt_max_abs_err_m",
+        "alt_rms_err_m",
+        "alt_consistency",
+        "soc_max_abs_err_pp",
+        "soc_rms_err_pp",
+        "final_soc_pct",
+        "sim_s",
+        "wall_s",
+    ] {
+        assert!(v.get(key).is_some(), "missing {key} in {v}");
+    }
+    assert_eq!(v["mode"], "setpoint");
+    assert!(v["thrust_error_pct"].is_null());
+    let text = std::fs::read_to_string(&csv).unwrap();
+    assert!(text.starts_with("time_s,soc_true_pct,soc_est_pct,kb,voltage_v,current_a"));
+    assert!(text.lines().count() > 500);
+    assert!(std::fs::read_to_string(&svg).unwrap().starts_with("<svg"));
+}
+
+#[test]
+fn cli_compare_gives_an_array_of_modes_and_bad_options_fail_cleanly() {
+    let out = socpilot(&[
+        "sim",
+        "--scenario",
+        "bench",
+        "--duration-min",
+        "0.5",
+        "--compare",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let modes: Vec<_> = v
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| r["mode"].clone())
+        .collect();
+    assert_eq!(modes, ["off", "px4", "rc"]);
+
+    let out = socpilot(&["sim", "--battery", "no-such-pack"]);
+    assert_eq!(out.status.code(), Some(78));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("no-such-pack"));
+    let out = socpilot(&["sim", "--scenario", "hover", "--mode", "rc"]);
+    assert_eq!(out.status.code(), Some(2));
+    let out = socpilot(&["sim", "--duration-min", "1", "--plot", "/tmp/x.pdf"]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains(".svg or .png"));
+}
