@@ -20,12 +20,13 @@ use crate::hw::sampler::{ReadFailure, read_conversions};
 use crate::sample::RawCounts;
 use crate::sim::ad7997::{SimAd7997, SimPack, sensor_chain};
 use crate::sim::autopilot::{AutopilotConfig, AutopilotCore};
-use crate::sim::endpoint::{Endpoint, EndpointConfig, Listen, PointMass};
+use crate::sim::endpoint::{Endpoint, EndpointConfig, Listen};
 use crate::sim::plot::{TopPanel, plot};
 use crate::sim::report::render_table;
 use crate::sim::scenario::{RunOptions, ScenarioKind, SimMode};
 use crate::sim::sensors::SensorModel;
 use crate::sim::trace::write_csv;
+use crate::sim::world::World;
 use crate::units::Seconds;
 
 /// sysexits' EX_CONFIG: the configuration is wrong.
@@ -133,8 +134,9 @@ pub struct SimArgs {
     /// Draw the run like the paper's figures (.svg or .png; one per mode).
     #[arg(long, value_name = "FILE")]
     pub plot: Option<PathBuf>,
-    /// Run only the fake autopilot (an ArduCopter-style hexarotor flying a
-    /// point mass on a 4S pack) over MAVLink in real time, until Ctrl-C.
+    /// Run only the fake autopilot (an ArduCopter-style hexarotor flying
+    /// the simulated world: the pack of --battery/--parallel, gusts of
+    /// --gust-ms) over MAVLink in real time, until Ctrl-C.
     #[arg(long)]
     pub autopilot_only: bool,
     /// Where the fake autopilot talks MAVLink: udpin:HOST:PORT,
@@ -218,9 +220,33 @@ fn sim(args: &SimArgs) -> ExitCode {
             return ExitCode::from(EXIT_UNAVAILABLE);
         }
     };
-    let core = AutopilotCore::new(AutopilotConfig::default());
+    // The same world the lockstep scenarios fly (hover defaults: the
+    // paper's hexarotor on two MaxAmps packs unless told otherwise).
+    let settings = match sim_settings(args) {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("socpilot: sim: {e}");
+            return ExitCode::from(EXIT_CONFIG);
+        }
+    };
+    let opts = RunOptions::new(ScenarioKind::Hover, SimMode::Off, settings, args.seed);
+    let mut world_cfg = opts.world.clone();
+    if let Some(g) = args.gust_ms {
+        world_cfg.gust_rms_mps = g;
+    }
+    world_cfg.ideal = args.ideal;
+    let (world, _chip) = World::new(
+        &opts.settings.profile,
+        &opts.settings.config.adc,
+        &world_cfg,
+        args.seed,
+    );
+    let mut ap_cfg = AutopilotConfig::default();
+    ap_cfg.params.bat_n_cells = u8::try_from(opts.settings.profile.cells()).unwrap_or(u8::MAX);
+    ap_cfg.params.batt_capacity_mah = opts.settings.profile.capacity_ah() * 1000.0;
+    let core = AutopilotCore::new(ap_cfg);
     let who = core.identity();
-    let endpoint = match Endpoint::new(core, PointMass::hexarotor(), EndpointConfig::default()) {
+    let endpoint = match Endpoint::new(core, world, EndpointConfig::default()) {
         Ok(e) => e,
         Err(e) => {
             eprintln!("socpilot: {e}");

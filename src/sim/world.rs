@@ -281,6 +281,19 @@ pub fn hover_mass_kg(
     motors * thrust / 1000.0
 }
 
+impl crate::sim::endpoint::Plant for World {
+    /// The real-time endpoint flies the same world as the lockstep runs.
+    fn step(&mut self, dt: f64, throttle: f64) -> crate::sim::autopilot::AutopilotSensors {
+        let s = *World::step(self, dt, throttle);
+        crate::sim::autopilot::AutopilotSensors {
+            altitude_m: s.baro_altitude_m,
+            climb_rate_mps: s.vertical.climb_mps,
+            battery_v: s.volts,
+            battery_a: s.amps,
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
