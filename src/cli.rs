@@ -680,7 +680,26 @@ fn sim_scenario(args: &SimArgs) -> ExitCode {
         if args.csv.is_none() && args.plot.is_none() {
             opts.trace_interval_s = 0.0;
         }
-        let result = match crate::sim::scenario::run(&opts) {
+        // A progress bar when a person is watching.
+        let bar = std::io::IsTerminal::is_terminal(&std::io::stdout()).then(|| {
+            let bar = indicatif::ProgressBar::new(1000);
+            bar.set_message(format!("{} {}", args.scenario.name(), mode.name()));
+            bar.set_style(
+                indicatif::ProgressStyle::with_template("{msg:>18} [{bar:40}] {percent:>3}%")
+                    .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+            );
+            bar
+        });
+        let mut on_progress = |f: f64| {
+            if let Some(b) = &bar {
+                b.set_position((f * 1000.0) as u64);
+            }
+        };
+        let result = crate::sim::scenario::run_with_progress(&opts, &mut on_progress);
+        if let Some(b) = &bar {
+            b.finish_and_clear();
+        }
+        let result = match result {
             Ok(r) => r,
             Err(e) => {
                 eprintln!("socpilot: sim: {e}");

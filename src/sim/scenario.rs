@@ -255,6 +255,15 @@ const COMPANION: Identity = Identity::new(SystemId(1), ComponentId::ONBOARD_COMP
 
 /// Runs one scenario to its end.
 pub fn run(opts: &RunOptions) -> Result<RunResult, ScenarioError> {
+    run_with_progress(opts, &mut |_| {})
+}
+
+/// As [`run`], calling `progress` now and then with the fraction done
+/// (0..1, by discharge towards the end SOC, or by time when cut short).
+pub fn run_with_progress(
+    opts: &RunOptions,
+    progress: &mut dyn FnMut(f64),
+) -> Result<RunResult, ScenarioError> {
     let allowed = SimMode::for_scenario(opts.scenario);
     if !allowed.contains(&opts.mode) {
         return Err(ScenarioError::ModeNotApplicable {
@@ -270,7 +279,7 @@ pub fn run(opts: &RunOptions) -> Result<RunResult, ScenarioError> {
     opts.world.validate()?;
     let wall = Instant::now();
     let mut r = Runner::new(opts)?;
-    r.run();
+    r.run(progress);
     let mut result = r.finish();
     result.report.wall_s = wall.elapsed().as_secs_f64();
     Ok(result)
@@ -479,7 +488,7 @@ impl<'a> Runner<'a> {
         }
     }
 
-    fn run(&mut self) {
+    fn run(&mut self, progress: &mut dyn FnMut(f64)) {
         self.connect();
         let now = Seconds(0.0);
         match self.opts.scenario {
@@ -490,9 +499,15 @@ impl<'a> Runner<'a> {
                 self.autopilot.set_mode(now, CopterMode::Stabilize);
             }
         }
+        let mut k: u64 = 0;
         while !self.done {
             self.step();
+            k += 1;
+            if k.is_multiple_of(16_384) {
+                progress(self.fraction_done());
+            }
         }
+        progress(1.0);
         self.altitude.finish();
     }
 
@@ -676,6 +691,16 @@ impl<'a> Runner<'a> {
                 altitude_m: state.vertical.altitude_m,
                 setpoint,
             });
+        }
+    }
+
+    fn fraction_done(&self) -> f64 {
+        let state = self.world.state();
+        let start = self.opts.world.start_soc_pct;
+        let by_soc = ((start - state.soc_pct) / (start - END_SOC_PCT).max(1.0)).clamp(0.0, 1.0);
+        match self.opts.max_duration_s {
+            Some(d) => by_soc.max(self.t / d).min(1.0),
+            None => by_soc,
         }
     }
 
