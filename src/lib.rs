@@ -12,7 +12,7 @@
 //!   retry / stale / recovery policy, and the Linux I2C bus.
 //! - [`battery`]: pure science — tables, pack profiles, the Chen–Rincón-Mora
 //!   pack model and the SOC estimator.
-//! - `control`: pure control — kb compensator, eq. 15 altitude PID, thrust
+//! - [`control`]: pure control — kb compensator, eq. 15 altitude PID, thrust
 //!   output modes.
 //! - [`link`]: MAVLink ids, message builders and the autopilot tracker,
 //!   sans-IO.
@@ -21,6 +21,10 @@
 //! - [`sim`]: the simulated world — sensor errors and a simulated AD7997 on
 //!   a simulated pack, with injectable bus faults.
 //! - [`config`]: the TOML configuration and its validation.
+//! - [`hw`]: the AD7997 driver, the analog front-end and the sampler.
+//! - [`link`]: MAVLink ids, message builders and the autopilot tracker.
+//! - [`sim`]: the simulated world, the fake autopilot and the lockstep
+//!   scenarios; [`bench`]: the accuracy benchmark; [`cli`]: the commands.
 //! - [`cli`]: the subcommands, among them `probe` for hardware bring-up.
 
 pub mod battery;
