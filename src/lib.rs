@@ -24,7 +24,7 @@
 //! - [`hw`]: the AD7997 driver, the analog front-end and the sampler.
 //! - [`link`]: MAVLink ids, message builders and the autopilot tracker.
 //! - [`sim`]: the simulated world, the fake autopilot and the lockstep
-//!   scenarios; [`bench`]: the accuracy benchmark; [`cli`]: the commands.
+//!   scenarios; [`bench`](mod@bench): the accuracy benchmark; [`cli`]: the commands.
 //! - [`cli`]: the subcommands, among them `probe` for hardware bring-up.
 
 pub mod battery;

@@ -297,11 +297,11 @@ pub struct OcvSpec {
 #[derive(Debug, Clone, PartialEq)]
 pub struct Profile {
     pub spec: ProfileSpec,
-    /// SOC [%] → rested pack voltage [V].
+    /// SOC (%) → rested pack voltage (V).
     pub ocv: Table,
-    /// SOC [%] → kb, continuous.
+    /// SOC (%) → kb, continuous.
     pub kb: Table,
-    /// SOC [%] → thrust [g] at `spec.thrust_curve.throttle`, when known.
+    /// SOC (%) → thrust (g) at `spec.thrust_curve.throttle`, when known.
     pub thrust_curve: Option<CubicBSpline>,
 }
 
