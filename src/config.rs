@@ -181,6 +181,10 @@ impl Config {
         self.altitude.validate().map_err(|e| e.within("altitude"))?;
         self.thrust.validate().map_err(|e| e.within("thrust"))?;
         self.safety.validate().map_err(|e| e.within("safety"))?;
+        self.mavlink.validate().map_err(|e| e.within("mavlink"))?;
+        self.persistence
+            .validate()
+            .map_err(|e| e.within("persistence"))?;
         self.adc.validate().map_err(|e| e.within("adc"))?;
         self.sampling.validate().map_err(|e| e.within("sampling"))?;
         if let Some(n) = self.battery.packs_parallel

@@ -27,6 +27,9 @@ pub struct Preconditions {
     /// It is in the mode the configured output needs (e.g. GUIDED_NOGPS
     /// or OFFBOARD for set-point mode).
     pub mode_ok: bool,
+    /// The autopilot compensates sag itself (MOT_BAT_VOLT_MAX,
+    /// MC_BAT_SCALE_EN): compensating again would apply kb twice.
+    pub compensation_conflict: bool,
 }
 
 impl Preconditions {
@@ -35,6 +38,7 @@ impl Preconditions {
         autopilot_alive: true,
         armed: true,
         mode_ok: true,
+        compensation_conflict: false,
     };
 }
 
@@ -81,6 +85,8 @@ pub enum ReleaseReason {
     NoAltitude,
     /// Feed-forward mode without the autopilot's current parameter value.
     NoStartingValue,
+    /// The autopilot's own sag compensation is on.
+    DoubleCompensation,
 }
 
 impl std::fmt::Display for ReleaseReason {
@@ -96,6 +102,7 @@ impl std::fmt::Display for ReleaseReason {
             Self::SensorStale => "sensor data stale",
             Self::NoAltitude => "no altitude telemetry",
             Self::NoStartingValue => "autopilot's current value unknown",
+            Self::DoubleCompensation => "the autopilot compensates sag itself",
         })
     }
 }
@@ -174,6 +181,21 @@ impl Pipeline {
         self.estimator.estimate()
     }
 
+    /// The estimator, for persistence.
+    pub fn estimator(&self) -> &Estimator {
+        &self.estimator
+    }
+
+    /// The estimator, to restore a saved state into.
+    pub fn estimator_mut(&mut self) -> &mut Estimator {
+        &mut self.estimator
+    }
+
+    /// The battery gain in use.
+    pub fn kb(&self) -> f64 {
+        self.compensator.kb()
+    }
+
     pub fn engagement(&self) -> Engagement {
         self.engagement
     }
@@ -247,6 +269,9 @@ impl Pipeline {
         }
         if !p.mode_ok {
             return Some(ReleaseReason::WrongMode);
+        }
+        if p.compensation_conflict {
+            return Some(ReleaseReason::DoubleCompensation);
         }
         let Some(last) = self.last_usable else {
             return Some(ReleaseReason::NoSensorData);

@@ -349,6 +349,8 @@ impl AutopilotTracker {
             autopilot_alive: alive,
             armed: alive && self.armed,
             mode_ok: alive && mode_ok,
+            // Known only from parameters; the caller decides.
+            compensation_conflict: false,
         }
     }
 
