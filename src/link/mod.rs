@@ -14,6 +14,7 @@
 //! - [`tracker`]: the autopilot's heartbeat, armed state, mode, reboots,
 //!   altitude and parameters.
 
+pub mod endpoint;
 pub mod ids;
 pub mod messages;
 pub mod tracker;

@@ -29,6 +29,7 @@ use tokio::sync::{mpsc, watch};
 use tokio::time::Instant;
 
 use super::autopilot::{AutopilotCore, AutopilotSensors, AutopilotStatus};
+use crate::link::endpoint::EndpointSpec;
 use crate::units::Seconds;
 
 /// The world the fake autopilot flies: advanced by `dt` seconds with the
@@ -155,21 +156,22 @@ impl Listen {
     /// learns the port when it asked for 0, and a bad address fails before
     /// anything runs); checks any other connection string's syntax and
     /// opens it later.
+    /// The string is parsed by the daemon's own [`EndpointSpec`], so both
+    /// accept the same endpoints and word their errors the same way.
     pub fn bind(conn: &str) -> Result<Self, EndpointError> {
         let err = |source| EndpointError::Address {
             address: conn.to_string(),
             source,
         };
-        match conn.split_once(':') {
-            Some(("udpin", addr)) => std::net::UdpSocket::bind(addr).map(Self::Udp).map_err(err),
-            Some(("tcpin", addr)) => std::net::TcpListener::bind(addr)
-                .map(Self::Tcp)
-                .map_err(err),
-            _ => {
-                mavlink::ConnectionAddress::parse_address(conn).map_err(err)?;
-                Ok(Self::Connect(conn.to_string()))
-            }
+        let spec = EndpointSpec::parse(conn)
+            .map_err(|e| err(std::io::Error::new(std::io::ErrorKind::InvalidInput, e)))?;
+        if let Some(bound) = spec.bind_udp() {
+            return bound.map(Self::Udp).map_err(err);
         }
+        if let Some(bound) = spec.bind_tcp() {
+            return bound.map(Self::Tcp).map_err(err);
+        }
+        Ok(Self::Connect(spec.to_string()))
     }
 
     /// The bound address, for the socket variants.
