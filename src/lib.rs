@@ -14,8 +14,8 @@
 //!   pack model and the SOC estimator.
 //! - [`control`]: pure control — kb compensator, eq. 15 altitude PID, thrust
 //!   output modes.
-//! - [`link`]: MAVLink ids, message builders and the autopilot tracker,
-//!   sans-IO.
+//! - [`link`]: MAVLink ids, message builders and the autopilot tracker
+//!   (sans-IO), and the self-reopening endpoints the daemon talks through.
 //! - [`pipeline`]: the one sans-IO step Sample → Estimate → kb → Command that
 //!   the daemon and the simulator both drive.
 //! - [`sim`]: the simulated world — sensor errors and a simulated AD7997 on

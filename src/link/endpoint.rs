@@ -448,8 +448,12 @@ impl EndpointStatus {
     fn new(id: EndpointId, spec: EndpointSpec) -> Self {
         Self {
             id,
+            state: if spec.is_listener() {
+                LinkState::AwaitingPeer
+            } else {
+                LinkState::Connecting
+            },
             spec,
-            state: LinkState::Connecting,
             local_addr: None,
             peer: None,
             connects: 0,
@@ -1330,11 +1334,11 @@ async fn session(
             let bytes = reader.get_ref().bytes;
             let skipped = bytes.saturating_sub(frame_bytes);
             let (accepted, rejected) = match classify(&raw, ctx.verifier.as_ref()) {
-                Verdict::Accept {
+                Ok(Accepted {
                     header,
                     msg,
                     signed,
-                } => (
+                }) => (
                     Some(Received {
                         endpoint: ctx.id,
                         header,
@@ -1343,7 +1347,7 @@ async fn session(
                     }),
                     None,
                 ),
-                Verdict::Reject(why) => (None, Some(why)),
+                Err(why) => (None, Some(why)),
             };
             // For udpin, the sender of an accepted frame becomes the peer.
             let new_peer = if is_udp_in && accepted.is_some() {
@@ -1488,14 +1492,11 @@ fn raw_len(raw: &MAVLinkMessageRaw) -> u64 {
     }
 }
 
-/// What to do with a CRC-valid frame.
-enum Verdict {
-    Accept {
-        header: MavHeader,
-        msg: MavMessage,
-        signed: bool,
-    },
-    Reject(Rejection),
+/// A CRC-valid frame that passed the version and signing checks.
+struct Accepted {
+    header: MavHeader,
+    msg: MavMessage,
+    signed: bool,
 }
 
 /// Why a CRC-valid frame was not passed on.
@@ -1510,9 +1511,13 @@ enum Rejection {
 /// MAVLink 2 incompatibility flag: the frame carries a signature.
 const IFLAG_SIGNED: u8 = 0x01;
 
-fn classify(raw: &MAVLinkMessageRaw, verifier: Option<&SigningData>) -> Verdict {
+/// What to do with a CRC-valid frame.
+fn classify(
+    raw: &MAVLinkMessageRaw,
+    verifier: Option<&SigningData>,
+) -> Result<Accepted, Rejection> {
     let v2 = match raw {
-        MAVLinkMessageRaw::V1(_) => return Verdict::Reject(Rejection::MavLink1),
+        MAVLinkMessageRaw::V1(_) => return Err(Rejection::MavLink1),
         MAVLinkMessageRaw::V2(m) => m,
     };
     let is_signed = v2.incompatibility_flags() & IFLAG_SIGNED != 0;
@@ -1520,13 +1525,13 @@ fn classify(raw: &MAVLinkMessageRaw, verifier: Option<&SigningData>) -> Verdict 
         && !v.verify_signature(v2)
     {
         return if is_signed {
-            Verdict::Reject(Rejection::BadSignature)
+            Err(Rejection::BadSignature)
         } else {
-            Verdict::Reject(Rejection::Unsigned)
+            Err(Rejection::Unsigned)
         };
     }
     match MavMessage::parse(MavlinkVersion::V2, v2.message_id(), v2.payload()) {
-        Ok(msg) => Verdict::Accept {
+        Ok(msg) => Ok(Accepted {
             header: MavHeader {
                 system_id: v2.system_id(),
                 component_id: v2.component_id(),
@@ -1534,8 +1539,8 @@ fn classify(raw: &MAVLinkMessageRaw, verifier: Option<&SigningData>) -> Verdict 
             },
             msg,
             signed: is_signed && verifier.is_some(),
-        },
-        Err(_) => Verdict::Reject(Rejection::Undecodable),
+        }),
+        Err(_) => Err(Rejection::Undecodable),
     }
 }
 
@@ -1743,34 +1748,34 @@ mod tests {
         let u = decode(&plain.encode(&h, &heartbeat()).unwrap());
         assert!(matches!(
             classify(&s, Some(&enforcing)),
-            Verdict::Accept { signed: true, .. }
+            Ok(Accepted { signed: true, .. })
         ));
         assert!(matches!(
             classify(&u, Some(&enforcing)),
-            Verdict::Reject(Rejection::Unsigned)
+            Err(Rejection::Unsigned)
         ));
         assert!(matches!(
             classify(&u, Some(&lenient)),
-            Verdict::Accept { signed: false, .. }
+            Ok(Accepted { signed: false, .. })
         ));
         assert!(matches!(
             classify(&s, Some(&other_key)),
-            Verdict::Reject(Rejection::BadSignature)
+            Err(Rejection::BadSignature)
         ));
         // Replayed: the same signed frame again.
         assert!(matches!(
             classify(&s, Some(&enforcing)),
-            Verdict::Reject(Rejection::BadSignature)
+            Err(Rejection::BadSignature)
         ));
         assert!(matches!(
             classify(&s, None),
-            Verdict::Accept { signed: false, .. }
+            Ok(Accepted { signed: false, .. })
         ));
         let mut v1 = Vec::new();
         mavlink::write_v1_msg(&mut v1, h, &heartbeat()).unwrap();
         assert!(matches!(
             classify(&decode(&v1), None),
-            Verdict::Reject(Rejection::MavLink1)
+            Err(Rejection::MavLink1)
         ));
     }
 }

@@ -1,11 +1,12 @@
-//! MAVLink: typed ids, pure message builders, and tracking the autopilot.
+//! MAVLink: typed ids, pure message builders, tracking the autopilot, and
+//! the endpoints that carry it all.
 //!
-//! Nothing here opens a socket or reads a clock: builders turn socpilot's
-//! values into `MavMessage`s, and [`tracker::AutopilotTracker`] turns the
+//! Everything but [`endpoint`] is sans-IO: builders turn socpilot's values
+//! into `MavMessage`s, and [`tracker::AutopilotTracker`] turns the
 //! autopilot's messages (with the receive time passed in) into the facts the
-//! pipeline's safety gates need. The daemon and the simulator's fake
-//! autopilot do the I/O around them, so everything here is unit-testable on
-//! encoded frames.
+//! pipeline's safety gates need, so they are unit-testable on encoded
+//! frames. [`endpoint`] is the one I/O part: the daemon's links, opened from
+//! connection strings and kept open.
 //!
 //! - [`ids`]: `SystemId`, `ComponentId` and the `Identity` pair.
 //! - [`messages`]: `Command` → SET_ATTITUDE_TARGET / PARAM_SET /
@@ -13,6 +14,9 @@
 //!   `ParamId` and ArduCopter's mode numbers.
 //! - [`tracker`]: the autopilot's heartbeat, armed state, mode, reboots,
 //!   altitude and parameters.
+//! - [`endpoint`]: `udpin` / `udpout` / `tcpin` / `tcpout` / `serial`
+//!   endpoints that reopen themselves with back-off, a non-blocking fan-out
+//!   send, a merged receive, per-endpoint status, MAVLink 2 signing.
 
 pub mod endpoint;
 pub mod ids;
