@@ -63,6 +63,12 @@ pub struct Config {
     pub adc: AdcConfig,
     #[serde(default)]
     pub sampling: SamplingConfig,
+    #[serde(default)]
+    pub mavlink: crate::daemon::config::MavlinkConfig,
+    #[serde(default)]
+    pub sensor: crate::daemon::config::SensorConfig,
+    #[serde(default)]
+    pub persistence: crate::daemon::config::PersistenceConfig,
 }
 
 /// Which pack profile to use, and per-installation overrides of it.

@@ -69,7 +69,10 @@ impl MavlinkConfig {
         }
         for (i, e) in self.endpoints.iter().enumerate() {
             let scheme = e.split(':').next().unwrap_or("");
-            if !matches!(scheme, "udpin" | "udpout" | "udpbcast" | "tcpin" | "tcpout" | "serial") {
+            if !matches!(
+                scheme,
+                "udpin" | "udpout" | "udpbcast" | "tcpin" | "tcpout" | "serial"
+            ) {
                 return Err(FieldError::new(
                     format!("endpoints[{i}]"),
                     format!("{e:?}: expected udpin:, udpout:, tcpin:, tcpout: or serial:"),
@@ -77,12 +80,20 @@ impl MavlinkConfig {
             }
         }
         if self.system_id == 0 {
-            return Err(FieldError::new("system_id", "0 is the broadcast id; use 1 to 255"));
+            return Err(FieldError::new(
+                "system_id",
+                "0 is the broadcast id; use 1 to 255",
+            ));
         }
         if self.autopilot_component == 0 {
             return Err(FieldError::new("autopilot_component", "must be 1 to 255"));
         }
-        check_range("heartbeat_timeout_ms", self.heartbeat_timeout_ms as f64, 500.0, 60_000.0)?;
+        check_range(
+            "heartbeat_timeout_ms",
+            self.heartbeat_timeout_ms as f64,
+            500.0,
+            60_000.0,
+        )?;
         check_range("battery_status_hz", self.battery_status_hz, 0.2, 50.0)?;
         if self.signing.enforce && self.signing.key_file.is_none() {
             return Err(FieldError::new(
