@@ -32,6 +32,7 @@ pub mod bench;
 pub mod cli;
 pub mod config;
 pub mod control;
+pub mod daemon;
 pub mod hw;
 pub mod link;
 pub mod pipeline;

@@ -1,0 +1,7 @@
+//! The daemon (`socpilot run`); state persistence so far.
+//!
+//! - [`state`]: the estimator's state saved atomically to a checksummed
+//!   file, loaded back with typed errors, and the decision whether a saved
+//!   state may be resumed after a restart.
+
+pub mod state;
