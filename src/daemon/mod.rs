@@ -1,4 +1,10 @@
-//! The companion service (`socpilot run`): its configuration sections so
-//! far; the service loop joins once its link and persistence pieces land.
+//! The companion service (`socpilot run`).
+//!
+//! - [`config`]: its configuration sections ([mavlink], [sensor],
+//!   [persistence]).
+//! - [`state`]: the estimator's state saved atomically to a checksummed
+//!   file, loaded back with typed errors, and the decision whether a saved
+//!   state may be resumed after a restart.
 
 pub mod config;
+pub mod state;
