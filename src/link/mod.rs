@@ -11,11 +11,17 @@
 //! - [`messages`]: `Command` → SET_ATTITUDE_TARGET / PARAM_SET /
 //!   RC_CHANNELS_OVERRIDE, COMMAND_LONG builders, the parameter protocol,
 //!   `ParamId` and ArduCopter's mode numbers.
+//! - [`telemetry`]: BATTERY_STATUS, BATTERY_INFO, NAMED_VALUE_FLOAT,
+//!   STATUSTEXT and the components' HEARTBEATs.
+//! - [`signing`]: the MAVLink 2 signing key file and rust-mavlink's signing
+//!   configuration.
 //! - [`tracker`]: the autopilot's heartbeat, armed state, mode, reboots,
 //!   altitude and parameters.
 
 pub mod ids;
 pub mod messages;
+pub mod signing;
+pub mod telemetry;
 pub mod tracker;
 
 pub use ids::{ComponentId, Identity, SystemId};
