@@ -84,6 +84,14 @@ pub enum Command {
     /// and autopilot over a whole discharge, side by side with the
     /// baselines. `--autopilot-only` serves the fake autopilot alone.
     Sim(SimArgs),
+    /// The companion service: sample the pack, estimate SOC, send
+    /// BATTERY_STATUS and the kb-scaled thrust command over MAVLink until
+    /// SIGTERM or SIGINT.
+    Run {
+        /// The configuration file (default: the built-in defaults).
+        #[arg(long, value_name = "FILE")]
+        config: Option<PathBuf>,
+    },
 }
 
 /// `socpilot sim` options.
@@ -205,6 +213,7 @@ pub fn run(cli: Cli) -> ExitCode {
             interval_ms,
         } => probe(config.as_deref(), sim, count, interval_ms),
         Command::Sim(args) => sim(&args),
+        Command::Run { config } => run_daemon(config.as_deref()),
     }
 }
 
@@ -760,4 +769,32 @@ fn sim_scenario(args: &SimArgs) -> ExitCode {
         };
     }
     emit(&render_table(&reports))
+}
+
+fn run_daemon(file: Option<&Path>) -> ExitCode {
+    let settings = match file {
+        Some(f) => match Config::load(f) {
+            Ok(s) => s,
+            Err(e) => return config_error(&e),
+        },
+        None => Config::defaults(),
+    };
+    let runtime = match tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+    {
+        Ok(r) => r,
+        Err(e) => {
+            eprintln!("socpilot: cannot start the async runtime: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
+    match runtime.block_on(crate::daemon::service::run(settings, stop_signal())) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("socpilot: {e}");
+            ExitCode::from(e.exit_code())
+        }
+    }
 }

@@ -135,8 +135,12 @@ pub struct PersistenceConfig {
     pub state_file: Option<PathBuf>,
     /// How often the state is saved.
     pub save_interval_s: f64,
-    /// A saved state older than this is not resumed.
+    /// A saved state older than this is not resumed: the pack may have been
+    /// used or charged meanwhile.
     pub max_age_s: f64,
+    /// A rested voltage whose SOC differs from the saved one by more than
+    /// this means another pack: start afresh.
+    pub soc_tolerance_pct: f64,
 }
 
 impl Default for PersistenceConfig {
@@ -144,7 +148,8 @@ impl Default for PersistenceConfig {
         Self {
             state_file: None,
             save_interval_s: 5.0,
-            max_age_s: 7.0 * 24.0 * 3600.0,
+            max_age_s: 600.0,
+            soc_tolerance_pct: 3.0,
         }
     }
 }
@@ -152,6 +157,24 @@ impl Default for PersistenceConfig {
 impl PersistenceConfig {
     pub fn validate(&self) -> Result<(), FieldError> {
         check_range("save_interval_s", self.save_interval_s, 0.5, 3600.0)?;
-        check_range("max_age_s", self.max_age_s, 1.0, 1e9)
+        self.resume_policy().validate()
+    }
+
+    /// The resume rules of [`crate::daemon::state::decide_resume`].
+    pub fn resume_policy(&self) -> crate::daemon::state::ResumePolicy {
+        crate::daemon::state::ResumePolicy {
+            max_age_s: self.max_age_s,
+            soc_tolerance_pct: self.soc_tolerance_pct,
+        }
+    }
+
+    /// The state file: the configured one, else `state.json` in systemd's
+    /// `$STATE_DIRECTORY`, else none.
+    pub fn resolved_state_file(&self) -> Option<PathBuf> {
+        self.state_file.clone().or_else(|| {
+            std::env::var_os("STATE_DIRECTORY")
+                .filter(|d| !d.is_empty())
+                .map(|d| PathBuf::from(d).join("state.json"))
+        })
     }
 }

@@ -7,4 +7,5 @@
 //!   state may be resumed after a restart.
 
 pub mod config;
+pub mod service;
 pub mod state;

@@ -16,7 +16,7 @@ use tokio::sync::mpsc;
 
 use crate::battery::estimator::{ChargeState, Faults};
 use crate::config::Settings;
-use crate::control::{Command, ThrustMode};
+use crate::control::ThrustMode;
 use crate::daemon::config::SensorSource;
 use crate::daemon::state;
 use crate::hw::clock::{Clock, MonotonicClock};
@@ -26,7 +26,7 @@ use crate::link::ids::{ComponentId, Identity, SystemId};
 use crate::link::messages::{
     self, AttitudeHold, CommandContext, CopterMode, MessageInterval, ParamId, params,
 };
-use crate::link::telemetry::{self, BatteryReport, ComponentKind};
+use crate::link::telemetry::{self, BatteryReport, ComponentKind, DataHealth, StatusTextIds};
 use crate::link::tracker::{AutopilotTracker, Flavour, TrackerConfig, TrackerEvent};
 use crate::pipeline::{AltitudeInput, Engagement, Pipeline, TickInputs};
 use crate::sample::Sample;
@@ -52,8 +52,12 @@ impl DaemonError {
 
 /// Where samples reach the service from.
 enum SampleFeed {
-    /// The sampler thread (real or simulated chip).
-    Thread(mpsc::Receiver<SamplerEvent>, Box<dyn std::any::Any + Send>),
+    /// The sampler thread (real or simulated chip); dropping the handle
+    /// stops the thread.
+    Thread {
+        events: mpsc::Receiver<SamplerEvent>,
+        _sampler: Box<dyn std::any::Any + Send>,
+    },
     /// The autopilot's SYS_STATUS (sensor.source = "mavlink").
     Autopilot,
 }
@@ -69,7 +73,10 @@ fn open_samples(settings: &Settings, clock: MonotonicClock) -> Result<SampleFeed
                 .map_err(|e| DaemonError::Sensor(format!("invalid ADC settings: {e}")))?;
             let (handle, rx) = crate::hw::sampler::spawn(sampler, 1024)
                 .map_err(|e| DaemonError::Sensor(format!("cannot start the sampler: {e}")))?;
-            Ok(SampleFeed::Thread(rx, Box::new(handle)))
+            Ok(SampleFeed::Thread {
+                events: rx,
+                _sampler: Box::new(handle),
+            })
         }
         SensorSource::Sim => {
             use crate::bench::accuracy::LoadProfile;
@@ -97,7 +104,10 @@ fn open_samples(settings: &Settings, clock: MonotonicClock) -> Result<SampleFeed
                 .map_err(|e| DaemonError::Sensor(format!("invalid ADC settings: {e}")))?;
             let (handle, rx) = crate::hw::sampler::spawn(sampler, 1024)
                 .map_err(|e| DaemonError::Sensor(format!("cannot start the sampler: {e}")))?;
-            Ok(SampleFeed::Thread(rx, Box::new(handle)))
+            Ok(SampleFeed::Thread {
+                events: rx,
+                _sampler: Box::new(handle),
+            })
         }
         SensorSource::Mavlink => Ok(SampleFeed::Autopilot),
     }
@@ -125,6 +135,9 @@ struct Service {
     samples_since_watchdog: u64,
     ready_sent: bool,
     resumed: bool,
+    state_file: Option<std::path::PathBuf>,
+    text_ids: StatusTextIds,
+    last_sample_valid: bool,
 }
 
 impl Service {
@@ -142,14 +155,16 @@ impl Service {
         self.link.send(&header, msg);
     }
 
-    fn statustext(&self, severity: MavSeverity, text: &str) {
+    fn statustext(&mut self, severity: MavSeverity, text: &str) {
         tracing::info!(%text, "STATUSTEXT");
-        for m in telemetry::status_text(severity, &format!("socpilot: {text}")) {
+        for m in telemetry::status_text(&mut self.text_ids, severity, &format!("socpilot: {text}"))
+        {
             self.send_from(self.companion, &m);
         }
     }
 
     fn on_sample(&mut self, sample: &Sample) {
+        self.last_sample_valid = sample.is_usable();
         if sample.is_usable() {
             self.last_good_sample = Some(sample.t);
             self.samples_since_watchdog += 1;
@@ -165,7 +180,7 @@ impl Service {
     fn try_resume(&mut self, sample: &Sample) {
         self.resumed = true;
         let p = &self.settings.config.persistence;
-        let Some(path) = &p.state_file else { return };
+        let Some(path) = &self.state_file else { return };
         let saved = match state::load(path) {
             Ok(Some(s)) => s,
             Ok(None) => return,
@@ -174,29 +189,38 @@ impl Service {
                 return;
             }
         };
+        // A pack at rest when the service starts reads its OCV directly.
         let rested = (sample.amps.0.abs() < self.settings.config.estimator.rest_current_a)
-            .then_some(sample.volts.0);
-        match state::decide_resume(&saved, &self.settings.profile, wall_unix_s(), rested, p.max_age_s) {
-            state::ResumeDecision::Resume => {
-                match self.pipeline.estimator_mut().restore(&saved.estimator) {
-                    Ok(()) => tracing::info!("resumed the saved estimator state"),
+            .then_some(sample.volts);
+        let boot_id = state::read_boot_id();
+        let ctx = state::ResumeContext {
+            profile: &self.settings.profile,
+            now_wall_unix_s: wall_unix_s(),
+            boot_id: boot_id.as_deref(),
+            rested_voltage: rested,
+        };
+        match state::decide_resume(&saved, &ctx, &p.resume_policy()) {
+            state::ResumeDecision::Resume { age } => {
+                match self.pipeline.estimator_mut().resume(&saved.estimator) {
+                    Ok(()) => tracing::info!(%age, "resumed the saved estimator state"),
                     Err(e) => tracing::warn!(error = %e, "saved state not usable"),
                 }
             }
             state::ResumeDecision::Reinitialise(reason) => {
-                tracing::info!(%reason, "not resuming the saved state");
+                tracing::info!(%reason, "not resuming the saved state; starting from OCV");
             }
         }
     }
 
     fn save_state(&self) {
-        let Some(path) = &self.settings.config.persistence.state_file else {
+        let Some(path) = &self.state_file else {
             return;
         };
         let s = state::PersistedState::new(
             &self.settings.profile,
+            self.pipeline.estimator(),
             wall_unix_s(),
-            self.pipeline.estimator().snapshot(),
+            state::read_boot_id(),
         );
         if let Err(e) = state::save_atomic(path, &s) {
             tracing::warn!(error = %e, "cannot save the estimator state");
@@ -210,7 +234,9 @@ impl Service {
                 TrackerEvent::Connected(flavour) => self.on_autopilot_connected(flavour),
                 TrackerEvent::Rebooted => {
                     tracing::warn!("autopilot rebooted");
-                    self.on_autopilot_connected(self.tracker.flavour().unwrap_or(Flavour::ArduPilot));
+                    self.on_autopilot_connected(
+                        self.tracker.flavour().unwrap_or(Flavour::ArduPilot),
+                    );
                 }
                 TrackerEvent::Param { id, value } => self.on_param(&id, value),
                 _ => {}
@@ -234,13 +260,16 @@ impl Service {
     }
 
     fn commands_allowed_from(&self, header: &MavHeader) -> bool {
-        header.system_id == self.companion.system.get()
+        let Ok(system) = u8::try_from(header.system_id) else {
+            return false;
+        };
+        system == self.companion.system.get()
             || self
                 .settings
                 .config
                 .mavlink
                 .command_systems
-                .contains(&header.system_id)
+                .contains(&system)
     }
 
     fn on_command(&mut self, header: &MavHeader, c: &mavlink::dialects::common::COMMAND_LONG_DATA) {
@@ -267,6 +296,10 @@ impl Service {
                         self.send_battery_status();
                         MavResult::MAV_RESULT_ACCEPTED
                     }
+                    372 => {
+                        self.send_battery_info();
+                        MavResult::MAV_RESULT_ACCEPTED
+                    }
                     _ => MavResult::MAV_RESULT_UNSUPPORTED,
                 }
             }
@@ -275,24 +308,33 @@ impl Service {
         let ack = MavMessage::COMMAND_ACK(mavlink::dialects::common::COMMAND_ACK_DATA {
             command: c.command,
             result,
-            target_system: header.system_id,
+            target_system: u8::try_from(header.system_id).unwrap_or(0),
             target_component: header.component_id,
             ..Default::default()
         });
-        self.send_from(Identity::new(self.companion.system, ComponentId(c.target_component)), &ack);
+        self.send_from(
+            Identity::new(self.companion.system, ComponentId(c.target_component)),
+            &ack,
+        );
     }
 
     /// Asks for what the output mode needs, and checks for the
     /// autopilot's own sag compensation.
     fn on_autopilot_connected(&mut self, flavour: Flavour) {
         tracing::info!(?flavour, "autopilot connected");
+        self.send_battery_info();
         let target = self.autopilot;
-        self.ctx.hover_param = match (&self.settings.config.thrust.feedforward.param_name, flavour) {
+        self.ctx.hover_param = match (&self.settings.config.thrust.feedforward.param_name, flavour)
+        {
             (Some(name), _) => ParamId::new(name).unwrap_or(params::MOT_THST_HOVER),
             (None, Flavour::Px4) => params::MPC_THR_HOVER,
             _ => params::MOT_THST_HOVER,
         };
-        let mut wanted = vec![params::MOT_BAT_VOLT_MAX, params::MC_BAT_SCALE_EN, params::MOT_HOVER_LEARN];
+        let mut wanted = vec![
+            params::MOT_BAT_VOLT_MAX,
+            params::MC_BAT_SCALE_EN,
+            params::MOT_HOVER_LEARN,
+        ];
         if self.settings.config.thrust.mode == ThrustMode::Feedforward {
             wanted.push(self.ctx.hover_param);
         }
@@ -308,14 +350,20 @@ impl Service {
             );
             self.send_from(
                 self.companion,
-                &messages::set_message_interval(target, 74, MessageInterval::Every(Duration::from_millis(100))),
+                &messages::set_message_interval(
+                    target,
+                    74,
+                    MessageInterval::Every(Duration::from_millis(100)),
+                ),
             );
         }
     }
 
     fn on_param(&mut self, id: &ParamId, value: f32) {
         let conflict = if *id == params::MOT_BAT_VOLT_MAX && value > 0.0 {
-            Some(format!("MOT_BAT_VOLT_MAX = {value}: the autopilot compensates sag itself"))
+            Some(format!(
+                "MOT_BAT_VOLT_MAX = {value}: the autopilot compensates sag itself"
+            ))
         } else if *id == params::MC_BAT_SCALE_EN && value != 0.0 {
             Some("MC_BAT_SCALE_EN = 1: the autopilot scales thrust by voltage itself".to_string())
         } else {
@@ -331,7 +379,9 @@ impl Service {
             );
         }
         if let Some(c) = conflict {
-            if self.settings.config.thrust.mode != ThrustMode::Off && self.double_compensation.is_none() {
+            if self.settings.config.thrust.mode != ThrustMode::Off
+                && self.double_compensation.is_none()
+            {
                 self.statustext(
                     MavSeverity::MAV_SEVERITY_WARNING,
                     &format!("{c}; thrust compensation refused (double compensation)"),
@@ -339,7 +389,10 @@ impl Service {
             }
             self.double_compensation = Some(c);
         } else if (*id == params::MOT_BAT_VOLT_MAX || *id == params::MC_BAT_SCALE_EN)
-            && self.double_compensation.as_deref().is_some_and(|c| c.starts_with(id.as_str()))
+            && self
+                .double_compensation
+                .as_deref()
+                .is_some_and(|c| c.starts_with(id.as_str()))
         {
             self.double_compensation = None;
         }
@@ -382,7 +435,10 @@ impl Service {
             },
             current_output: match self.settings.config.thrust.mode {
                 ThrustMode::Setpoint => self.tracker.throttle(now, Seconds(1.0)),
-                ThrustMode::Feedforward => self.tracker.param(&self.ctx.hover_param).map(|p| f64::from(p.value)),
+                ThrustMode::Feedforward => self
+                    .tracker
+                    .param(&self.ctx.hover_param)
+                    .map(|p| f64::from(p.value)),
                 _ => None,
             },
         };
@@ -391,7 +447,10 @@ impl Service {
             match out.engagement {
                 Engagement::Engaged => self.statustext(
                     MavSeverity::MAV_SEVERITY_NOTICE,
-                    &format!("thrust override started ({:?} mode)", self.settings.config.thrust.mode),
+                    &format!(
+                        "thrust override started ({:?} mode)",
+                        self.settings.config.thrust.mode
+                    ),
                 ),
                 Engagement::Released(reason) => {
                     if matches!(self.last_engagement, Engagement::Engaged) {
@@ -417,7 +476,9 @@ impl Service {
         if e.charge_state != self.last_charge_state {
             if e.charge_state != ChargeState::Unknown {
                 let severity = match e.charge_state {
-                    ChargeState::Critical | ChargeState::Emergency => MavSeverity::MAV_SEVERITY_CRITICAL,
+                    ChargeState::Critical | ChargeState::Emergency => {
+                        MavSeverity::MAV_SEVERITY_CRITICAL
+                    }
                     ChargeState::Low => MavSeverity::MAV_SEVERITY_WARNING,
                     _ => MavSeverity::MAV_SEVERITY_INFO,
                 };
@@ -430,7 +491,10 @@ impl Service {
         }
         let new_faults = e.faults - self.last_faults;
         if !new_faults.is_empty() && !(new_faults - Faults::INVALID_SAMPLE).is_empty() {
-            self.statustext(MavSeverity::MAV_SEVERITY_ERROR, &format!("battery fault {new_faults:?}"));
+            self.statustext(
+                MavSeverity::MAV_SEVERITY_ERROR,
+                &format!("battery fault {new_faults:?}"),
+            );
         }
         self.last_faults = e.faults;
     }
@@ -458,9 +522,17 @@ impl Service {
         }
     }
 
-    fn stale(&self) -> bool {
+    /// How current the data behind BATTERY_STATUS are.
+    fn data_health(&self) -> DataHealth {
         let limit = self.settings.config.safety.stale_after_ms as f64 / 1000.0;
-        self.last_good_sample.is_none_or(|t| self.now().0 - t.0 > limit)
+        match self.last_good_sample {
+            // A start-up grace of a few seconds before "no sample" is a fault.
+            None if self.boot.elapsed() < Duration::from_secs(5) => DataHealth::NoSample,
+            None => DataHealth::Stale,
+            Some(t) if self.now().0 - t.0 > limit => DataHealth::Stale,
+            Some(_) if !self.last_sample_valid => DataHealth::Invalid,
+            Some(_) => DataHealth::Fresh,
+        }
     }
 
     fn send_battery_status(&self) {
@@ -470,10 +542,22 @@ impl Service {
             estimate: e,
             profile: &self.settings.profile,
             cell_volts: None,
-            stale: self.stale(),
+            data: self.data_health(),
         };
         self.send_from(self.battery, &telemetry::battery_status(&report));
-        self.send_from(self.companion, &telemetry::kb_value(self.time_boot_ms(), self.pipeline_kb()));
+        self.send_from(
+            self.companion,
+            &telemetry::kb_value(self.time_boot_ms(), self.pipeline_kb()),
+        );
+    }
+
+    fn send_battery_info(&self) {
+        let info = telemetry::battery_info(
+            self.settings.config.mavlink.battery_id,
+            &self.settings.profile,
+            None,
+        );
+        self.send_from(self.battery, &info);
     }
 
     fn pipeline_kb(&self) -> f64 {
@@ -481,12 +565,22 @@ impl Service {
     }
 
     fn heartbeats(&self) {
-        self.send_from(self.companion, &telemetry::heartbeat(ComponentKind::OnboardComputer));
+        self.send_from(
+            self.companion,
+            &telemetry::heartbeat(ComponentKind::OnboardComputer),
+        );
         self.send_from(self.battery, &telemetry::heartbeat(ComponentKind::Battery));
     }
 
     fn watchdog(&mut self) {
-        if !self.ready_sent && self.last_good_sample.is_some() && self.link.any_connected() {
+        let link_open = self.link.status().iter().any(|s| {
+            matches!(
+                s.state,
+                crate::link::endpoint::LinkState::Connected
+                    | crate::link::endpoint::LinkState::AwaitingPeer
+            )
+        });
+        if !self.ready_sent && self.last_good_sample.is_some() && link_open {
             let _ = sd_notify::notify(&[sd_notify::NotifyState::Ready]);
             self.ready_sent = true;
             tracing::info!("ready: first good sample and an open link");
@@ -513,7 +607,10 @@ fn interval(period: Duration) -> tokio::time::Interval {
 
 /// Runs the service until `shutdown` completes; then releases the output,
 /// saves the state and returns.
-pub async fn run(settings: Settings, shutdown: impl Future<Output = ()>) -> Result<(), DaemonError> {
+pub async fn run(
+    settings: Settings,
+    shutdown: impl Future<Output = ()>,
+) -> Result<(), DaemonError> {
     let c = &settings.config;
     let clock = MonotonicClock::new();
     let specs = c
@@ -523,8 +620,9 @@ pub async fn run(settings: Settings, shutdown: impl Future<Output = ()>) -> Resu
         .map(|s| EndpointSpec::parse(s).map_err(|e| DaemonError::Link(e.to_string())))
         .collect::<Result<Vec<_>, _>>()?;
     let signing = match &c.mavlink.signing.key_file {
-        Some(path) => Some(crate::link::signing::SigningSetup {
-            key: crate::link::signing::load_key(path).map_err(|e| DaemonError::Signing(e.to_string()))?,
+        Some(path) => Some(crate::link::endpoint::Signing {
+            key: crate::link::signing::load_key(path)
+                .map_err(|e| DaemonError::Signing(e.to_string()))?,
             link_id: c.mavlink.signing.link_id,
             enforce: c.mavlink.signing.enforce,
         }),
@@ -571,6 +669,9 @@ pub async fn run(settings: Settings, shutdown: impl Future<Output = ()>) -> Resu
         samples_since_watchdog: 0,
         ready_sent: false,
         resumed: false,
+        state_file: c.persistence.resolved_state_file(),
+        text_ids: StatusTextIds::default(),
+        last_sample_valid: false,
         clock,
         settings: settings.clone(),
     };
@@ -586,7 +687,7 @@ pub async fn run(settings: Settings, shutdown: impl Future<Output = ()>) -> Resu
     loop {
         let sample_event = async {
             match &mut feed {
-                SampleFeed::Thread(rx, _) => rx.recv().await,
+                SampleFeed::Thread { events, .. } => events.recv().await,
                 SampleFeed::Autopilot => std::future::pending().await,
             }
         };
@@ -621,7 +722,10 @@ pub async fn run(settings: Settings, shutdown: impl Future<Output = ()>) -> Resu
     }
     // Shutdown: hand control back, keep the state.
     if matches!(svc.pipeline.engagement(), Engagement::Engaged) {
-        svc.statustext(MavSeverity::MAV_SEVERITY_NOTICE, "thrust override stopped: shutting down");
+        svc.statustext(
+            MavSeverity::MAV_SEVERITY_NOTICE,
+            "thrust override stopped: shutting down",
+        );
         svc.release_output();
     }
     svc.save_state();

@@ -1,0 +1,340 @@
+//! The real daemon against the fake autopilot over UDP on loopback: ids and
+//! heartbeats, BATTERY_STATUS, the RC override and its safety gates, the
+//! double-compensation refusal, persistence across a restart.
+
+use std::net::UdpSocket;
+use std::time::{Duration, Instant};
+
+use mavlink::MavHeader;
+use mavlink::dialects::common::MavMessage;
+use socpilot::config::{Config, Settings};
+use socpilot::control::ThrustMode;
+use socpilot::daemon::config::SensorSource;
+use socpilot::link::messages::CopterMode;
+use socpilot::sim::autopilot::{AutopilotConfig, AutopilotCore};
+use socpilot::sim::endpoint::{Endpoint, EndpointConfig, Listen, PointMass};
+
+/// A ground station: a bound UDP socket that reads the daemon's frames.
+struct Gcs {
+    socket: UdpSocket,
+}
+
+impl Gcs {
+    fn new() -> Self {
+        let socket = UdpSocket::bind("127.0.0.1:0").unwrap();
+        socket
+            .set_read_timeout(Some(Duration::from_millis(200)))
+            .unwrap();
+        Self { socket }
+    }
+
+    fn endpoint(&self) -> String {
+        format!("udpout:{}", self.socket.local_addr().unwrap())
+    }
+
+    /// Reads frames until `pred` accepts one or `within` passes.
+    fn wait_for(
+        &self,
+        within: Duration,
+        mut pred: impl FnMut(&MavHeader, &MavMessage) -> bool,
+    ) -> Option<(MavHeader, MavMessage)> {
+        let deadline = Instant::now() + within;
+        let mut buf = [0u8; 2048];
+        while Instant::now() < deadline {
+            let Ok(n) = self.socket.recv(&mut buf) else {
+                continue;
+            };
+            let mut reader = mavlink::MavlinkReader::new(&buf[..n]);
+            while let Ok((h, m)) = reader.read_any_message::<MavMessage>() {
+                if pred(&h, &m) {
+                    return Some((h, m));
+                }
+            }
+        }
+        None
+    }
+}
+
+fn settings(
+    mode: ThrustMode,
+    endpoints: Vec<String>,
+    state: Option<std::path::PathBuf>,
+) -> Settings {
+    let mut s = Config::defaults();
+    s.config.sensor.source = SensorSource::Sim;
+    s.config.mavlink.endpoints = endpoints;
+    s.config.thrust.mode = mode;
+    s.config.sampling.rate_hz = 100.0;
+    s.config.estimator.rest_time_s = 0.5;
+    s.config.persistence.state_file = state;
+    s.config.persistence.save_interval_s = 0.5;
+    s
+}
+
+struct Rig {
+    runtime: tokio::runtime::Runtime,
+    autopilot: socpilot::sim::endpoint::Controller,
+    ap_status: tokio::sync::watch::Receiver<socpilot::sim::autopilot::AutopilotStatus>,
+    ap_addr: std::net::SocketAddr,
+    stop_ap: Option<tokio::sync::oneshot::Sender<()>>,
+}
+
+fn autopilot(params: impl FnOnce(&mut AutopilotConfig)) -> Rig {
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap();
+    let mut cfg = AutopilotConfig::default();
+    params(&mut cfg);
+    let listen = Listen::bind("udpin:127.0.0.1:0").unwrap();
+    let ap_addr = listen.local_addr().unwrap();
+    let endpoint = Endpoint::new(
+        AutopilotCore::new(cfg),
+        PointMass::hexarotor(),
+        EndpointConfig::default(),
+    )
+    .unwrap();
+    let controller = endpoint.controller();
+    let ap_status = endpoint.status();
+    let (tx, rx) = tokio::sync::oneshot::channel::<()>();
+    runtime.spawn(async move {
+        let _ = endpoint
+            .run(listen, async move {
+                let _ = rx.await;
+            })
+            .await;
+    });
+    Rig {
+        runtime,
+        autopilot: controller,
+        ap_status,
+        ap_addr,
+        stop_ap: Some(tx),
+    }
+}
+
+impl Rig {
+    fn start_daemon(
+        &self,
+        s: Settings,
+    ) -> (
+        tokio::sync::oneshot::Sender<()>,
+        tokio::task::JoinHandle<()>,
+    ) {
+        let (tx, rx) = tokio::sync::oneshot::channel::<()>();
+        let handle = self.runtime.spawn(async move {
+            socpilot::daemon::service::run(s, async move {
+                let _ = rx.await;
+            })
+            .await
+            .expect("daemon runs");
+        });
+        (tx, handle)
+    }
+
+    fn ap_endpoint(&self) -> String {
+        format!("udpout:{}", self.ap_addr)
+    }
+}
+
+impl Drop for Rig {
+    fn drop(&mut self) {
+        if let Some(tx) = self.stop_ap.take() {
+            let _ = tx.send(());
+        }
+    }
+}
+
+#[test]
+fn heartbeats_and_battery_status_from_the_right_ids() {
+    let rig = autopilot(|_| {});
+    let gcs = Gcs::new();
+    let (stop, done) = rig.start_daemon(settings(
+        ThrustMode::Off,
+        vec![rig.ap_endpoint(), gcs.endpoint()],
+        None,
+    ));
+    for (component, mav_type) in [
+        (
+            191u8,
+            mavlink::dialects::common::MavType::MAV_TYPE_ONBOARD_CONTROLLER,
+        ),
+        (180u8, mavlink::dialects::common::MavType::MAV_TYPE_BATTERY),
+    ] {
+        let hb = gcs.wait_for(Duration::from_secs(5), |h, m| {
+            h.component_id == component && matches!(m, MavMessage::HEARTBEAT(_))
+        });
+        let Some((h, MavMessage::HEARTBEAT(hb))) = hb else {
+            panic!("no heartbeat from {component}")
+        };
+        assert_eq!(h.system_id, 1);
+        assert_eq!(hb.mavtype, mav_type);
+        assert_eq!(
+            hb.autopilot,
+            mavlink::dialects::common::MavAutopilot::MAV_AUTOPILOT_INVALID
+        );
+    }
+    // A BATTERY_STATUS once SOC is known (after the rest time): a full 4S
+    // pack, about 16.8 V in voltages[0], the rest UINT16_MAX.
+    let bs = gcs.wait_for(Duration::from_secs(10), |h, m| {
+        h.component_id == 180
+            && matches!(m, MavMessage::BATTERY_STATUS(b) if b.battery_remaining >= 0)
+    });
+    let Some((_, MavMessage::BATTERY_STATUS(b))) = bs else {
+        panic!("no BATTERY_STATUS")
+    };
+    assert!(
+        (16_000..=17_000).contains(&b.voltages[0]),
+        "{:?}",
+        b.voltages
+    );
+    assert!(b.voltages[1..].iter().all(|&v| v == u16::MAX));
+    assert!(b.battery_remaining >= 95, "{}", b.battery_remaining);
+    stop.send(()).unwrap();
+    rig.runtime.block_on(done).unwrap();
+}
+
+#[test]
+fn rc_override_only_while_armed_and_released_cleanly() {
+    let rig = autopilot(|c| c.params.sysid_mygcs = 1);
+    let gcs = Gcs::new();
+    let (stop, done) = rig.start_daemon(settings(
+        ThrustMode::Rc,
+        vec![rig.ap_endpoint(), gcs.endpoint()],
+        None,
+    ));
+    // Disarmed: no override at all.
+    assert!(
+        gcs.wait_for(Duration::from_secs(2), |_, m| matches!(
+            m,
+            MavMessage::RC_CHANNELS_OVERRIDE(_)
+        ))
+        .is_none(),
+        "override while disarmed"
+    );
+    rig.autopilot.with_core(|c, now| {
+        c.set_mode(now, CopterMode::Stabilize);
+        let _ = c.arm(now);
+    });
+    let Some((_, MavMessage::RC_CHANNELS_OVERRIDE(o))) = gcs.wait_for(Duration::from_secs(5), |_, m| {
+        matches!(m, MavMessage::RC_CHANNELS_OVERRIDE(o) if o.chan3_raw != u16::MAX && o.chan3_raw != 0)
+    }) else {
+        panic!("no override when armed")
+    };
+    assert!((1100..=1900).contains(&o.chan3_raw), "{}", o.chan3_raw);
+    assert_eq!(o.chan1_raw, u16::MAX, "other channels are ignored, never 0");
+    // Disarm: the override stops (within a control period or two) and the
+    // channel is released.
+    let mut status = rig.ap_status.clone();
+    rig.autopilot.with_core(|c, now| {
+        let _ = c.disarm(now, true);
+    });
+    rig.runtime.block_on(status.wait_for(|s| !s.armed)).unwrap();
+    let released = gcs.wait_for(
+        Duration::from_secs(2),
+        |_, m| matches!(m, MavMessage::RC_CHANNELS_OVERRIDE(o) if o.chan3_raw == 0),
+    );
+    assert!(released.is_some(), "no release");
+    let t0 = Instant::now();
+    let late = gcs.wait_for(Duration::from_millis(500), |_, m| {
+        matches!(m, MavMessage::RC_CHANNELS_OVERRIDE(o) if o.chan3_raw != 0 && o.chan3_raw != u16::MAX)
+    });
+    assert!(
+        late.is_none(),
+        "override after disarm ({:?} later)",
+        t0.elapsed()
+    );
+    stop.send(()).unwrap();
+    rig.runtime.block_on(done).unwrap();
+}
+
+#[test]
+fn double_compensation_is_refused() {
+    let rig = autopilot(|c| {
+        c.params.sysid_mygcs = 1;
+        c.params.mot_bat_volt_max = 16.8;
+    });
+    let gcs = Gcs::new();
+    let (stop, done) = rig.start_daemon(settings(
+        ThrustMode::Rc,
+        vec![rig.ap_endpoint(), gcs.endpoint()],
+        None,
+    ));
+    rig.autopilot.with_core(|c, now| {
+        c.set_mode(now, CopterMode::Stabilize);
+        let _ = c.arm(now);
+    });
+    let warning = gcs.wait_for(Duration::from_secs(5), |_, m| {
+        matches!(m, MavMessage::STATUSTEXT(t) if String::from_utf8_lossy(&t.text.to_vec()).contains("double compensation"))
+    });
+    assert!(warning.is_some(), "no STATUSTEXT about double compensation");
+    assert!(
+        gcs.wait_for(Duration::from_secs(2), |_, m| {
+            matches!(m, MavMessage::RC_CHANNELS_OVERRIDE(o) if o.chan3_raw != u16::MAX && o.chan3_raw != 0)
+        })
+        .is_none(),
+        "override despite the autopilot's own compensation"
+    );
+    stop.send(()).unwrap();
+    rig.runtime.block_on(done).unwrap();
+}
+
+#[test]
+fn state_is_saved_on_shutdown_and_resumed() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("state.json");
+    let rig = autopilot(|_| {});
+    let gcs = Gcs::new();
+    let (stop, done) = rig.start_daemon(settings(
+        ThrustMode::Off,
+        vec![rig.ap_endpoint(), gcs.endpoint()],
+        Some(path.clone()),
+    ));
+    assert!(
+        gcs.wait_for(
+            Duration::from_secs(10),
+            |_, m| matches!(m, MavMessage::BATTERY_STATUS(b) if b.battery_remaining >= 0)
+        )
+        .is_some()
+    );
+    stop.send(()).unwrap();
+    rig.runtime.block_on(done).unwrap();
+    let saved = socpilot::daemon::state::load(&path)
+        .unwrap()
+        .expect("state saved at shutdown");
+    assert_eq!(saved.profile_name, "zippy-5000-4s");
+    // A corrupt file is reported and ignored: the daemon still starts.
+    std::fs::write(&path, b"{ not json").unwrap();
+    let (stop, done) = rig.start_daemon(settings(
+        ThrustMode::Off,
+        vec![rig.ap_endpoint(), gcs.endpoint()],
+        Some(path.clone()),
+    ));
+    assert!(
+        gcs.wait_for(
+            Duration::from_secs(10),
+            |_, m| matches!(m, MavMessage::BATTERY_STATUS(b) if b.battery_remaining >= 0)
+        )
+        .is_some()
+    );
+    stop.send(()).unwrap();
+    rig.runtime.block_on(done).unwrap();
+    assert!(
+        socpilot::daemon::state::load(&path).unwrap().is_some(),
+        "rewritten"
+    );
+}
+
+#[test]
+fn a_bad_config_exits_78_naming_the_key() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("bad.toml");
+    std::fs::write(&path, "[mavlink]\nsystem_id = 0\n").unwrap();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_socpilot"))
+        .args(["run", "--config", path.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(78));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("mavlink.system_id"));
+}
