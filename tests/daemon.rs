@@ -338,3 +338,120 @@ fn a_bad_config_exits_78_naming_the_key() {
     assert_eq!(out.status.code(), Some(78));
     assert!(String::from_utf8_lossy(&out.stderr).contains("mavlink.system_id"));
 }
+
+#[test]
+fn setpoint_mode_streams_thrust_only_in_guided() {
+    let rig = autopilot(|c| c.params.guid_options = 8);
+    let gcs = Gcs::new();
+    let (stop, done) = rig.start_daemon(settings(
+        ThrustMode::Setpoint,
+        vec![rig.ap_endpoint(), gcs.endpoint()],
+        None,
+    ));
+    let thrust = |m: &MavMessage| matches!(m, MavMessage::SET_ATTITUDE_TARGET(_));
+    rig.autopilot.with_core(|c, now| {
+        c.set_mode(now, CopterMode::AltHold);
+        let _ = c.arm(now);
+        c.set_altitude_target(3.0);
+    });
+    // Armed in ALT_HOLD: not the mode set-point mode needs.
+    assert!(
+        gcs.wait_for(Duration::from_secs(2), |_, m| thrust(m))
+            .is_none()
+    );
+    rig.autopilot
+        .with_core(|c, now| c.set_mode(now, CopterMode::GuidedNoGps));
+    let Some((h, MavMessage::SET_ATTITUDE_TARGET(t))) =
+        gcs.wait_for(Duration::from_secs(5), |_, m| thrust(m))
+    else {
+        panic!("no SET_ATTITUDE_TARGET in GUIDED_NOGPS")
+    };
+    assert_eq!((h.system_id, h.component_id), (1, 191));
+    assert!((0.0..=0.9).contains(&t.thrust), "{}", t.thrust);
+    // The autopilot flies on socpilot's thrust.
+    let mut status = rig.ap_status.clone();
+    rig.runtime
+        .block_on(status.wait_for(|s| s.source == socpilot::sim::autopilot::ThrottleSource::Guided))
+        .unwrap();
+    stop.send(()).unwrap();
+    rig.runtime.block_on(done).unwrap();
+}
+
+#[test]
+fn feedforward_writes_the_hover_parameter_in_small_steps() {
+    let rig = autopilot(|c| c.params.mot_thst_hover = 0.45);
+    let gcs = Gcs::new();
+    let (stop, done) = rig.start_daemon(settings(
+        ThrustMode::Feedforward,
+        vec![rig.ap_endpoint(), gcs.endpoint()],
+        None,
+    ));
+    rig.autopilot.with_core(|c, now| {
+        c.set_mode(now, CopterMode::AltHold);
+        let _ = c.arm(now);
+    });
+    let set = gcs.wait_for(Duration::from_secs(6), |_, m| {
+        matches!(m, MavMessage::PARAM_SET(_))
+    });
+    let Some((_, MavMessage::PARAM_SET(p))) = set else {
+        panic!("no PARAM_SET")
+    };
+    let name = String::from_utf8_lossy(&p.param_id.to_vec())
+        .trim_end_matches('\0')
+        .to_string();
+    assert_eq!(name, "MOT_THST_HOVER");
+    // From the autopilot's 0.45 towards base 0.5 × kb, at most 0.01 a write.
+    assert!(
+        p.param_value > 0.45 && p.param_value <= 0.4601,
+        "{}",
+        p.param_value
+    );
+    let mut status = rig.ap_status.clone();
+    rig.runtime
+        .block_on(status.wait_for(|s| s.hover_thrust > 0.455))
+        .unwrap();
+    stop.send(()).unwrap();
+    rig.runtime.block_on(done).unwrap();
+}
+
+#[test]
+fn a_lost_autopilot_stops_the_override() {
+    let mut rig = autopilot(|c| c.params.sysid_mygcs = 1);
+    let gcs = Gcs::new();
+    let mut s = settings(
+        ThrustMode::Rc,
+        vec![rig.ap_endpoint(), gcs.endpoint()],
+        None,
+    );
+    s.config.mavlink.heartbeat_timeout_ms = 1000;
+    let (stop, done) = rig.start_daemon(s);
+    rig.autopilot.with_core(|c, now| {
+        c.set_mode(now, CopterMode::Stabilize);
+        let _ = c.arm(now);
+    });
+    let overriding = |m: &MavMessage| matches!(m, MavMessage::RC_CHANNELS_OVERRIDE(o) if o.chan3_raw != 0 && o.chan3_raw != u16::MAX);
+    assert!(
+        gcs.wait_for(Duration::from_secs(5), |_, m| overriding(m))
+            .is_some()
+    );
+    // The autopilot goes away: no heartbeat any more.
+    let stopped_at = Instant::now();
+    let _ = rig.stop_ap.take().unwrap().send(());
+    // Overrides stop within the heartbeat timeout plus a control period or
+    // two, with a STATUSTEXT saying why.
+    let why = gcs.wait_for(Duration::from_secs(3), |_, m| {
+        matches!(m, MavMessage::STATUSTEXT(t) if String::from_utf8_lossy(&t.text.to_vec()).contains("override stopped"))
+    });
+    assert!(why.is_some(), "no STATUSTEXT on release");
+    let released_after = stopped_at.elapsed();
+    assert!(
+        released_after < Duration::from_millis(1500),
+        "{released_after:?}"
+    );
+    assert!(
+        gcs.wait_for(Duration::from_millis(500), |_, m| overriding(m))
+            .is_none()
+    );
+    stop.send(()).unwrap();
+    rig.runtime.block_on(done).unwrap();
+}
