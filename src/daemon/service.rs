@@ -62,21 +62,33 @@ enum SampleFeed {
     Autopilot,
 }
 
+/// The sampler on `bus`, on its own thread.
+fn spawn_sampler<I2C>(
+    bus: I2C,
+    settings: &Settings,
+    clock: MonotonicClock,
+) -> Result<SampleFeed, DaemonError>
+where
+    I2C: embedded_hal::i2c::I2c + Send + 'static,
+{
+    let c = &settings.config;
+    let sampler = Sampler::new(bus, &c.adc, &c.sampling, settings.profile.cells(), clock)
+        .map_err(|e| DaemonError::Sensor(format!("invalid ADC settings: {e}")))?;
+    let (handle, rx) = crate::hw::sampler::spawn(sampler, 1024)
+        .map_err(|e| DaemonError::Sensor(format!("cannot start the sampler: {e}")))?;
+    Ok(SampleFeed::Thread {
+        events: rx,
+        _sampler: Box::new(handle),
+    })
+}
+
 fn open_samples(settings: &Settings, clock: MonotonicClock) -> Result<SampleFeed, DaemonError> {
     let c = &settings.config;
-    let cells = settings.profile.cells();
     match c.sensor.source {
         SensorSource::Ad7997 => {
             let bus = crate::hw::linux::LinuxI2c::open(&c.adc.bus)
                 .map_err(|e| DaemonError::Sensor(e.to_string()))?;
-            let sampler = Sampler::new(bus, &c.adc, &c.sampling, cells, clock)
-                .map_err(|e| DaemonError::Sensor(format!("invalid ADC settings: {e}")))?;
-            let (handle, rx) = crate::hw::sampler::spawn(sampler, 1024)
-                .map_err(|e| DaemonError::Sensor(format!("cannot start the sampler: {e}")))?;
-            Ok(SampleFeed::Thread {
-                events: rx,
-                _sampler: Box::new(handle),
-            })
+            spawn_sampler(bus, settings, clock)
         }
         SensorSource::Sim => {
             use crate::bench::accuracy::LoadProfile;
@@ -100,14 +112,7 @@ fn open_samples(settings: &Settings, clock: MonotonicClock) -> Result<SampleFeed
             );
             let chain = sensor_chain(&c.adc, &crate::sim::sensors::SensorModel::benchmark());
             let (chip, _control) = SimAd7997::new(&c.adc, chain, pack, clock, 1);
-            let sampler = Sampler::new(chip, &c.adc, &c.sampling, cells, clock)
-                .map_err(|e| DaemonError::Sensor(format!("invalid ADC settings: {e}")))?;
-            let (handle, rx) = crate::hw::sampler::spawn(sampler, 1024)
-                .map_err(|e| DaemonError::Sensor(format!("cannot start the sampler: {e}")))?;
-            Ok(SampleFeed::Thread {
-                events: rx,
-                _sampler: Box::new(handle),
-            })
+            spawn_sampler(chip, settings, clock)
         }
         SensorSource::Mavlink => Ok(SampleFeed::Autopilot),
     }

@@ -72,8 +72,8 @@ use std::time::Duration;
 use mavlink::dialects::common::MavMessage;
 use mavlink::error::MessageReadError;
 use mavlink::{
-    AsyncMavlinkReader, MAVLinkMessageRaw, MavHeader, MavlinkVersion, Message, SigningConfig,
-    SigningData, write_v2_msg_signed,
+    AsyncMavlinkReader, MAVLinkMessageRaw, MavHeader, MavlinkVersion, Message, SigningData,
+    write_v2_msg_signed,
 };
 use tokio::io::{AsyncRead, AsyncWrite, AsyncWriteExt, ReadBuf};
 use tokio::net::{TcpListener, TcpStream, UdpSocket};
@@ -304,34 +304,10 @@ impl<'de> serde::Deserialize<'de> for EndpointSpec {
 // Options and status
 // ---------------------------------------------------------------------------
 
-/// MAVLink 2 message signing for every endpoint of a link.
-#[derive(Clone, PartialEq, Eq)]
-pub struct Signing {
-    /// The 32-byte secret shared with the autopilot and ground stations.
-    pub key: [u8; 32],
-    /// This node's link id, carried in every signature.
-    pub link_id: u8,
-    /// Reject unsigned incoming frames (and MAVLink 1, which cannot be
-    /// signed). Without it unsigned frames pass, signed ones are verified.
-    pub enforce: bool,
-}
-
-impl fmt::Debug for Signing {
-    /// The key is a secret: never in logs.
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.debug_struct("Signing")
-            .field("key", &"<redacted>")
-            .field("link_id", &self.link_id)
-            .field("enforce", &self.enforce)
-            .finish()
-    }
-}
-
-impl Signing {
-    fn config(&self) -> SigningConfig {
-        SigningConfig::new(self.key, self.link_id, true, !self.enforce)
-    }
-}
+/// MAVLink 2 message signing for every endpoint of a link: the setup
+/// loaded from the key file (one type for the config, the loader and the
+/// link).
+pub use crate::link::signing::SigningSetup as Signing;
 
 /// How a [`Link`] behaves.
 #[derive(Debug, Clone, PartialEq)]
