@@ -624,6 +624,13 @@ pub async fn run(
         .iter()
         .map(|s| EndpointSpec::parse(s).map_err(|e| DaemonError::Link(e.to_string())))
         .collect::<Result<Vec<_>, _>>()?;
+    if c.mavlink.signing.key_file.is_some()
+        && let Err(e) = crate::link::signing::check_signing_clock(wall_unix_s())
+    {
+        // Peers would drop every signed frame as a replay until the clock
+        // is set (NTP, GPS time); say so loudly, keep running.
+        tracing::error!(error = %e, "signing with a wall clock that was never set");
+    }
     let signing = match &c.mavlink.signing.key_file {
         Some(path) => Some(crate::link::endpoint::Signing {
             key: crate::link::signing::load_key(path)
