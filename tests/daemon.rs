@@ -455,3 +455,33 @@ fn a_lost_autopilot_stops_the_override() {
     stop.send(()).unwrap();
     rig.runtime.block_on(done).unwrap();
 }
+
+#[test]
+fn the_autopilot_power_module_can_be_the_sensor() {
+    let rig = autopilot(|_| {});
+    let gcs = Gcs::new();
+    let mut s = settings(
+        ThrustMode::Off,
+        vec![rig.ap_endpoint(), gcs.endpoint()],
+        None,
+    );
+    s.config.sensor.source = SensorSource::Mavlink;
+    let (stop, done) = rig.start_daemon(s);
+    // The point-mass plant's pack at rest: about 16.8 V, reported from
+    // SYS_STATUS and not stale (asked for at 20 Hz).
+    let bs = gcs.wait_for(Duration::from_secs(10), |h, m| {
+        h.component_id == 180
+            && matches!(m, MavMessage::BATTERY_STATUS(b) if b.battery_remaining >= 0
+                && b.charge_state == mavlink::dialects::common::MavBatteryChargeState::MAV_BATTERY_CHARGE_STATE_OK)
+    });
+    let Some((_, MavMessage::BATTERY_STATUS(b))) = bs else {
+        panic!("no fresh BATTERY_STATUS from SYS_STATUS")
+    };
+    assert!(
+        (15_500..=17_000).contains(&b.voltages[0]),
+        "{:?}",
+        b.voltages
+    );
+    stop.send(()).unwrap();
+    rig.runtime.block_on(done).unwrap();
+}

@@ -329,6 +329,18 @@ impl Service {
         tracing::info!(?flavour, "autopilot connected");
         self.send_battery_info();
         let target = self.autopilot;
+        if self.settings.config.sensor.source == SensorSource::Mavlink {
+            // The autopilot's power module is the sensor: SYS_STATUS (id 1)
+            // at 20 Hz, well inside the staleness limit.
+            self.send_from(
+                self.companion,
+                &messages::set_message_interval(
+                    target,
+                    1,
+                    MessageInterval::Every(Duration::from_millis(MAVLINK_SAMPLE_PERIOD_MS)),
+                ),
+            );
+        }
         self.ctx.hover_param = match (&self.settings.config.thrust.feedforward.param_name, flavour)
         {
             (Some(name), _) => ParamId::new(name).unwrap_or(params::MOT_THST_HOVER),
@@ -597,6 +609,20 @@ impl Service {
     }
 }
 
+/// Period of the autopilot's SYS_STATUS when it is the sensor.
+const MAVLINK_SAMPLE_PERIOD_MS: u64 = 50;
+
+/// When the data count as stale: the configured limit, but at least five
+/// periods of the autopilot's SYS_STATUS when that is the sensor (datagrams
+/// arrive with jitter).
+fn stale_limit_s(settings: &Settings) -> f64 {
+    let configured = settings.config.safety.stale_after_ms as f64 / 1000.0;
+    match settings.config.sensor.source {
+        SensorSource::Mavlink => configured.max(5.0 * MAVLINK_SAMPLE_PERIOD_MS as f64 / 1000.0),
+        _ => configured,
+    }
+}
+
 /// Wall-clock seconds since 1970, only to judge a saved state's age.
 fn wall_unix_s() -> f64 {
     std::time::SystemTime::now()
@@ -613,9 +639,11 @@ fn interval(period: Duration) -> tokio::time::Interval {
 /// Runs the service until `shutdown` completes; then releases the output,
 /// saves the state and returns.
 pub async fn run(
-    settings: Settings,
+    mut settings: Settings,
     shutdown: impl Future<Output = ()>,
 ) -> Result<(), DaemonError> {
+    // One staleness limit for the pipeline's gate and the telemetry.
+    settings.config.safety.stale_after_ms = (stale_limit_s(&settings) * 1000.0).round() as u64;
     let c = &settings.config;
     let clock = MonotonicClock::new();
     let specs = c
