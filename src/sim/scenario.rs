@@ -285,13 +285,16 @@ pub fn run_with_progress(
     Ok(result)
 }
 
+/// socpilot's sampler on the simulated chip, in the world's virtual time.
+type SimSampler = Sampler<
+    crate::sim::ad7997::SimAd7997<std::sync::Arc<crate::hw::clock::ManualClock>>,
+    std::sync::Arc<crate::hw::clock::ManualClock>,
+>;
+
 struct Runner<'a> {
     opts: &'a RunOptions,
     world: World,
-    sampler: Sampler<
-        crate::sim::ad7997::SimAd7997<std::sync::Arc<crate::hw::clock::ManualClock>>,
-        std::sync::Arc<crate::hw::clock::ManualClock>,
-    >,
+    sampler: SimSampler,
     pipeline: Pipeline,
     autopilot: AutopilotCore,
     tracker: AutopilotTracker,
