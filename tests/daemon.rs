@@ -2,10 +2,8 @@
 //! heartbeats, BATTERY_STATUS, the RC override and its safety gates, the
 //! double-compensation refusal, persistence across a restart.
 
-use std::net::UdpSocket;
 use std::time::{Duration, Instant};
 
-use mavlink::MavHeader;
 use mavlink::dialects::common::MavMessage;
 use socpilot::config::{Config, Settings};
 use socpilot::control::ThrustMode;
@@ -14,46 +12,8 @@ use socpilot::link::messages::CopterMode;
 use socpilot::sim::autopilot::{AutopilotConfig, AutopilotCore};
 use socpilot::sim::endpoint::{Endpoint, EndpointConfig, Listen, PointMass};
 
-/// A ground station: a bound UDP socket that reads the daemon's frames.
-struct Gcs {
-    socket: UdpSocket,
-}
-
-impl Gcs {
-    fn new() -> Self {
-        let socket = UdpSocket::bind("127.0.0.1:0").unwrap();
-        socket
-            .set_read_timeout(Some(Duration::from_millis(200)))
-            .unwrap();
-        Self { socket }
-    }
-
-    fn endpoint(&self) -> String {
-        format!("udpout:{}", self.socket.local_addr().unwrap())
-    }
-
-    /// Reads frames until `pred` accepts one or `within` passes.
-    fn wait_for(
-        &self,
-        within: Duration,
-        mut pred: impl FnMut(&MavHeader, &MavMessage) -> bool,
-    ) -> Option<(MavHeader, MavMessage)> {
-        let deadline = Instant::now() + within;
-        let mut buf = [0u8; 2048];
-        while Instant::now() < deadline {
-            let Ok(n) = self.socket.recv(&mut buf) else {
-                continue;
-            };
-            let mut reader = mavlink::MavlinkReader::new(&buf[..n]);
-            while let Ok((h, m)) = reader.read_any_message::<MavMessage>() {
-                if pred(&h, &m) {
-                    return Some((h, m));
-                }
-            }
-        }
-        None
-    }
-}
+mod support;
+use support::Gcs;
 
 fn settings(
     mode: ThrustMode,

@@ -6,7 +6,6 @@
 
 #![cfg(unix)]
 
-use std::net::UdpSocket;
 use std::os::unix::process::ExitStatusExt;
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
@@ -24,37 +23,8 @@ const KILL_AFTER_MS: [u64; 15] = [
     37, 61, 89, 113, 149, 197, 241, 293, 347, 419, 487, 557, 631, 709, 800,
 ];
 
-struct Gcs {
-    socket: UdpSocket,
-}
-
-impl Gcs {
-    fn new() -> Self {
-        let socket = UdpSocket::bind("127.0.0.1:0").unwrap();
-        socket
-            .set_read_timeout(Some(Duration::from_millis(20)))
-            .unwrap();
-        Self { socket }
-    }
-
-    /// Reads frames until `stop` says so or `deadline` passes; true if
-    /// `stop` did.
-    fn read_until(&self, deadline: Instant, mut stop: impl FnMut(&MavMessage) -> bool) -> bool {
-        let mut buf = [0u8; 2048];
-        while Instant::now() < deadline {
-            let Ok(n) = self.socket.recv(&mut buf) else {
-                continue;
-            };
-            let mut reader = mavlink::MavlinkReader::new(&buf[..n]);
-            while let Ok((_, m)) = reader.read_any_message::<MavMessage>() {
-                if stop(&m) {
-                    return true;
-                }
-            }
-        }
-        false
-    }
-}
+mod support;
+use support::Gcs;
 
 fn write_config(dir: &Path, state_dir: &Path, gcs: &Gcs) -> std::path::PathBuf {
     let config = dir.join("socpilot.toml");
@@ -125,7 +95,7 @@ fn kill_9_at_any_moment_never_corrupts_the_state_file() {
     while !path.exists() {
         assert!(Instant::now() < deadline, "no state file within 10 s");
         assert!(child.try_wait().unwrap().is_none(), "socpilot exited");
-        gcs.read_until(Instant::now() + Duration::from_millis(20), |_| false);
+        gcs.read_until(Instant::now() + Duration::from_millis(20), |_, _| false);
     }
     child.kill().unwrap();
     child.wait().unwrap();
@@ -134,7 +104,7 @@ fn kill_9_at_any_moment_never_corrupts_the_state_file() {
         let mut child = start(&config, None);
         let t0 = Instant::now();
         // Keep the socket drained while the daemon runs up to the kill.
-        gcs.read_until(t0 + Duration::from_millis(*after_ms), |_| false);
+        gcs.read_until(t0 + Duration::from_millis(*after_ms), |_, _| false);
         assert!(
             child.try_wait().unwrap().is_none(),
             "round {round}: socpilot exited before the kill"
@@ -161,9 +131,10 @@ fn kill_9_at_any_moment_never_corrupts_the_state_file() {
     let log = conf_dir.path().join("daemon.log");
     let mut child = start(&config, Some(&log));
     assert!(
-        gcs.read_until(Instant::now() + Duration::from_secs(10), |m| {
+        gcs.read_until(Instant::now() + Duration::from_secs(10), |_, m| {
             matches!(m, MavMessage::BATTERY_STATUS(b) if b.battery_remaining >= 0)
-        }),
+        })
+        .is_some(),
         "no BATTERY_STATUS after the kills"
     );
     // SAFETY: signalling our own child, which has not been reaped.
