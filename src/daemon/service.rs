@@ -8,18 +8,19 @@
 //! place, in order.
 
 use std::future::Future;
+use std::sync::Arc;
 use std::time::Duration;
 
 use mavlink::MavHeader;
 use mavlink::dialects::common::{MavCmd, MavMessage, MavResult, MavSeverity};
 use tokio::sync::mpsc;
 
-use crate::battery::estimator::{ChargeState, Faults};
+use crate::battery::estimator::{ChargeState, Estimate, Faults};
 use crate::config::Settings;
 use crate::control::ThrustMode;
 use crate::daemon::config::SensorSource;
 use crate::daemon::state;
-use crate::hw::clock::{Clock, MonotonicClock};
+use crate::hw::clock::{Clock, ManualClock, MonotonicClock};
 use crate::hw::sampler::{Sampler, SamplerEvent};
 use crate::link::endpoint::{EndpointSpec, Link, LinkHandle, LinkOptions};
 use crate::link::ids::{ComponentId, Identity, SystemId};
@@ -30,7 +31,47 @@ use crate::link::telemetry::{self, BatteryReport, ComponentKind, DataHealth, Sta
 use crate::link::tracker::{AutopilotTracker, Flavour, TrackerConfig, TrackerEvent};
 use crate::pipeline::{AltitudeInput, Engagement, Pipeline, TickInputs};
 use crate::sample::Sample;
+use crate::sim::ad7997::SimAd7997;
 use crate::units::Seconds;
+
+/// What the service runs on besides its configuration. The default is the
+/// real thing: wall-speed monotonic clock, the configured sensor, the
+/// state file. The real-time SITL and the benchmarks run the same service
+/// on a faster clock, on the simulated chip their world drives, and watch
+/// what it decides.
+#[derive(Default)]
+pub struct Runtime {
+    /// The service's clock (default: wall speed from the start). Every
+    /// period and timeout the service keeps is measured on it.
+    pub clock: Option<MonotonicClock>,
+    /// With `sensor.source = "sim"`: read this chip (whose pack a
+    /// simulated world drives) instead of a pack of the service's own.
+    pub sim_chip: Option<SimAd7997<Arc<ManualClock>>>,
+    /// Told what the service decides and sends.
+    pub observer: Option<mpsc::UnboundedSender<Observation>>,
+    /// Keep no state file, whatever the configuration and environment say
+    /// (a simulated pack must not overwrite a real one's state).
+    pub ephemeral: bool,
+}
+
+/// What an observer of the service learns.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Observation {
+    /// A control tick: the estimate, the gain and whether the override is
+    /// engaged, at service time `t`.
+    Tick {
+        t: Seconds,
+        estimate: Estimate,
+        kb: f64,
+        engaged: bool,
+    },
+    /// A BATTERY_STATUS handed to the link at `sent_at`, made from the
+    /// newest usable sample, taken at `sample_t`.
+    BatteryStatus {
+        sent_at: Seconds,
+        sample_t: Option<Seconds>,
+    },
+}
 
 /// Why the daemon could not start or had to stop.
 #[derive(Debug, thiserror::Error)]
@@ -82,15 +123,20 @@ where
     })
 }
 
-fn open_samples(settings: &Settings, clock: MonotonicClock) -> Result<SampleFeed, DaemonError> {
+fn open_samples(
+    settings: &Settings,
+    clock: MonotonicClock,
+    sim_chip: Option<SimAd7997<Arc<ManualClock>>>,
+) -> Result<SampleFeed, DaemonError> {
     let c = &settings.config;
-    match c.sensor.source {
-        SensorSource::Ad7997 => {
+    match (c.sensor.source, sim_chip) {
+        (SensorSource::Sim, Some(chip)) => spawn_sampler(chip, settings, clock),
+        (SensorSource::Ad7997, _) => {
             let bus = crate::hw::linux::LinuxI2c::open(&c.adc.bus)
                 .map_err(|e| DaemonError::Sensor(e.to_string()))?;
             spawn_sampler(bus, settings, clock)
         }
-        SensorSource::Sim => {
+        (SensorSource::Sim, None) => {
             use crate::bench::accuracy::LoadProfile;
             use crate::sim::ad7997::{SimAd7997, SimPack, sensor_chain};
             // A hover-like load on the simulated pack, so a bench-top run
@@ -114,7 +160,7 @@ fn open_samples(settings: &Settings, clock: MonotonicClock) -> Result<SampleFeed
             let (chip, _control) = SimAd7997::new(&c.adc, chain, pack, clock, 1);
             spawn_sampler(chip, settings, clock)
         }
-        SensorSource::Mavlink => Ok(SampleFeed::Autopilot),
+        (SensorSource::Mavlink, _) => Ok(SampleFeed::Autopilot),
     }
 }
 
@@ -129,13 +175,17 @@ struct Service {
     battery: Identity,
     autopilot: Identity,
     ctx: CommandContext,
-    boot: std::time::Instant,
+    started: Seconds,
     last_charge_state: ChargeState,
     last_faults: Faults,
     last_engagement: Engagement,
     hover_param_original: Option<f32>,
     double_compensation: Option<String>,
     setpoint_m: Option<f64>,
+    /// The altitude a ground station asked for (MAV_CMD_DO_CHANGE_ALTITUDE);
+    /// forgotten on disarm, so no target from an earlier flight is flown.
+    altitude_target_m: Option<f64>,
+    observer: Option<mpsc::UnboundedSender<Observation>>,
     last_good_sample: Option<Seconds>,
     samples_since_watchdog: u64,
     ready_sent: bool,
@@ -151,7 +201,18 @@ impl Service {
     }
 
     fn time_boot_ms(&self) -> u32 {
-        u32::try_from(self.boot.elapsed().as_millis()).unwrap_or(u32::MAX)
+        let ms = (self.now().0 - self.started.0) * 1000.0;
+        if ms.is_finite() && ms > 0.0 {
+            ms.min(f64::from(u32::MAX)) as u32
+        } else {
+            0
+        }
+    }
+
+    fn observe(&self, o: Observation) {
+        if let Some(tx) = &self.observer {
+            let _ = tx.send(o);
+        }
     }
 
     fn send_from(&self, who: Identity, msg: &MavMessage) {
@@ -308,6 +369,7 @@ impl Service {
                     _ => MavResult::MAV_RESULT_UNSUPPORTED,
                 }
             }
+            MavCmd::MAV_CMD_DO_CHANGE_ALTITUDE => self.on_change_altitude(c.param1, c.param2),
             _ => MavResult::MAV_RESULT_UNSUPPORTED,
         };
         let ack = MavMessage::COMMAND_ACK(mavlink::dialects::common::COMMAND_ACK_DATA {
@@ -321,6 +383,27 @@ impl Service {
             Identity::new(self.companion.system, ComponentId(c.target_component)),
             &ack,
         );
+    }
+
+    /// A ground station's altitude target for set-point mode: relative to
+    /// home (the frame of GLOBAL_POSITION_INT's relative_alt, which the
+    /// altitude loop flies on), finite and in a sane range.
+    fn on_change_altitude(&mut self, altitude_m: f32, frame: f32) -> MavResult {
+        use mavlink::dialects::common::MavFrame;
+        if self.settings.config.thrust.mode != ThrustMode::Setpoint {
+            return MavResult::MAV_RESULT_UNSUPPORTED;
+        }
+        // MAV_FRAME_GLOBAL_RELATIVE_ALT_INT (6) is its deprecated synonym.
+        let relative = [MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT as u8, 6];
+        let frame_ok = frame.is_finite() && frame >= 0.0 && relative.contains(&(frame as u8));
+        let altitude = f64::from(altitude_m);
+        if !frame_ok || !altitude.is_finite() || !ALTITUDE_TARGET_RANGE_M.contains(&altitude) {
+            tracing::warn!(altitude_m, frame, "altitude target refused");
+            return MavResult::MAV_RESULT_DENIED;
+        }
+        tracing::info!(altitude_m, "altitude target");
+        self.altitude_target_m = Some(altitude);
+        MavResult::MAV_RESULT_ACCEPTED
     }
 
     /// Asks for what the output mode needs, and checks for the
@@ -433,9 +516,15 @@ impl Service {
         let mut pre = self.tracker.preconditions(now, self.required_mode());
         pre.compensation_conflict = self.double_compensation.is_some();
         let altitude = self.tracker.altitude(now, Seconds(0.5));
+        if !pre.armed {
+            self.altitude_target_m = None;
+        }
         if self.settings.config.thrust.mode == ThrustMode::Setpoint {
-            // Hold the altitude the vehicle had when socpilot engaged.
-            if !matches!(self.pipeline.engagement(), Engagement::Engaged) {
+            if let Some(target) = self.altitude_target_m {
+                self.setpoint_m = Some(target);
+            } else if !matches!(self.pipeline.engagement(), Engagement::Engaged) {
+                // No target given: hold the altitude the vehicle had when
+                // socpilot engaged.
                 self.setpoint_m = altitude.map(|a| a.altitude_m);
             }
         }
@@ -488,6 +577,12 @@ impl Service {
                 Err(e) => tracing::warn!(error = %e, "cannot build the thrust command"),
             }
         }
+        self.observe(Observation::Tick {
+            t: now,
+            estimate: out.estimate,
+            kb: out.kb,
+            engaged: matches!(out.engagement, Engagement::Engaged),
+        });
         // Charge-state and fault transitions.
         let e = out.estimate;
         if e.charge_state != self.last_charge_state {
@@ -544,7 +639,7 @@ impl Service {
         let limit = self.settings.config.safety.stale_after_ms as f64 / 1000.0;
         match self.last_good_sample {
             // A start-up grace of a few seconds before "no sample" is a fault.
-            None if self.boot.elapsed() < Duration::from_secs(5) => DataHealth::NoSample,
+            None if self.now().0 - self.started.0 < 5.0 => DataHealth::NoSample,
             None => DataHealth::Stale,
             Some(t) if self.now().0 - t.0 > limit => DataHealth::Stale,
             Some(_) if !self.last_sample_valid => DataHealth::Invalid,
@@ -562,6 +657,10 @@ impl Service {
             data: self.data_health(),
         };
         self.send_from(self.battery, &telemetry::battery_status(&report));
+        self.observe(Observation::BatteryStatus {
+            sent_at: self.now(),
+            sample_t: self.last_good_sample,
+        });
         self.send_from(
             self.companion,
             &telemetry::kb_value(self.time_boot_ms(), self.pipeline_kb()),
@@ -609,6 +708,9 @@ impl Service {
     }
 }
 
+/// Altitude targets a ground station may set, metres relative to home.
+const ALTITUDE_TARGET_RANGE_M: std::ops::RangeInclusive<f64> = -500.0..=5000.0;
+
 /// Period of the autopilot's SYS_STATUS when it is the sensor.
 const MAVLINK_SAMPLE_PERIOD_MS: u64 = 50;
 
@@ -638,14 +740,20 @@ fn interval(period: Duration) -> tokio::time::Interval {
 
 /// Runs the service until `shutdown` completes; then releases the output,
 /// saves the state and returns.
-pub async fn run(
+pub async fn run(settings: Settings, shutdown: impl Future<Output = ()>) -> Result<(), DaemonError> {
+    run_in(settings, Runtime::default(), shutdown).await
+}
+
+/// As [`run`], on `runtime`'s clock, chip and observer.
+pub async fn run_in(
     mut settings: Settings,
+    runtime: Runtime,
     shutdown: impl Future<Output = ()>,
 ) -> Result<(), DaemonError> {
     // One staleness limit for the pipeline's gate and the telemetry.
     settings.config.safety.stale_after_ms = (stale_limit_s(&settings) * 1000.0).round() as u64;
     let c = &settings.config;
-    let clock = MonotonicClock::new();
+    let clock = runtime.clock.unwrap_or_default();
     let specs = c
         .mavlink
         .endpoints
@@ -668,7 +776,7 @@ pub async fn run(
         }),
         None => None,
     };
-    let mut feed = open_samples(&settings, clock)?;
+    let mut feed = open_samples(&settings, clock, runtime.sim_chip)?;
     let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
     let (link, link_task) = Link::spawn(
         specs,
@@ -698,27 +806,34 @@ pub async fn run(
             time_boot_ms: 0,
             attitude: AttitudeHold::ZeroRates,
         },
-        boot: std::time::Instant::now(),
+        started: clock.now(),
         last_charge_state: ChargeState::Unknown,
         last_faults: Faults::empty(),
         last_engagement: Engagement::Released(crate::pipeline::ReleaseReason::Starting),
         hover_param_original: None,
         double_compensation: None,
         setpoint_m: None,
+        altitude_target_m: None,
+        observer: runtime.observer,
         last_good_sample: None,
         samples_since_watchdog: 0,
         ready_sent: false,
         resumed: false,
-        state_file: c.persistence.resolved_state_file(),
+        state_file: if runtime.ephemeral {
+            None
+        } else {
+            c.persistence.resolved_state_file()
+        },
         text_ids: StatusTextIds::default(),
         last_sample_valid: false,
         clock,
         settings: settings.clone(),
     };
-    let mut control = interval(Duration::from_secs_f64(1.0 / c.thrust.rate_hz.max(1.0)));
-    let mut battery = interval(Duration::from_secs_f64(1.0 / c.mavlink.battery_status_hz));
-    let mut heartbeat = interval(Duration::from_secs(1));
-    let mut save = interval(Duration::from_secs_f64(c.persistence.save_interval_s));
+    // Periods on the service's clock; systemd's watchdog is wall time.
+    let mut control = interval(clock.wall(1.0 / c.thrust.rate_hz.max(1.0)));
+    let mut battery = interval(clock.wall(1.0 / c.mavlink.battery_status_hz));
+    let mut heartbeat = interval(clock.wall(1.0));
+    let mut save = interval(clock.wall(c.persistence.save_interval_s));
     let watchdog_period = sd_notify::watchdog_enabled()
         .map(|d| d / 2)
         .unwrap_or(Duration::from_secs(1));

@@ -26,17 +26,51 @@ impl<T: Clock + ?Sized> Clock for Arc<T> {
 
 /// The system's monotonic clock (`CLOCK_MONOTONIC` through
 /// [`std::time::Instant`]), so NTP steps never reach the sampler.
+///
+/// It may run faster than wall time ([`MonotonicClock::scaled`]): the
+/// real-time SITL runs the unchanged daemon N times faster, and every
+/// period the daemon derives from this clock shrinks with it.
 #[derive(Debug, Clone, Copy)]
 pub struct MonotonicClock {
     origin: Instant,
+    speedup: f64,
 }
 
 impl MonotonicClock {
-    /// A clock whose origin is now.
+    /// A clock whose origin is now, at wall speed.
     pub fn new() -> Self {
-        Self {
-            origin: Instant::now(),
+        Self::scaled(Instant::now(), 1.0)
+    }
+
+    /// A clock reading `speedup` seconds per wall-clock second since
+    /// `origin`. A speedup that is not finite and positive means 1.
+    pub fn scaled(origin: Instant, speedup: f64) -> Self {
+        let speedup = if speedup.is_finite() && speedup > 0.0 {
+            speedup
+        } else {
+            1.0
+        };
+        Self { origin, speedup }
+    }
+
+    /// Clock seconds per wall-clock second.
+    pub fn speedup(&self) -> f64 {
+        self.speedup
+    }
+
+    /// The wall-clock duration of `clock_s` seconds of this clock.
+    pub fn wall(&self, clock_s: f64) -> Duration {
+        let wall = clock_s / self.speedup;
+        if wall.is_finite() && wall > 0.0 {
+            Duration::from_secs_f64(wall.min(1e9))
+        } else {
+            Duration::ZERO
         }
+    }
+
+    /// The instant this clock reads `t`.
+    pub fn instant_at(&self, t: Seconds) -> Instant {
+        self.origin + self.wall(t.0)
     }
 }
 
@@ -48,13 +82,13 @@ impl Default for MonotonicClock {
 
 impl Clock for MonotonicClock {
     fn now(&self) -> Seconds {
-        Seconds(self.origin.elapsed().as_secs_f64())
+        Seconds(self.origin.elapsed().as_secs_f64() * self.speedup)
     }
 
     fn sleep_until(&self, deadline: Seconds) {
         let wait = deadline.0 - self.now().0;
         if wait.is_finite() && wait > 0.0 {
-            std::thread::sleep(Duration::from_secs_f64(wait.min(3600.0)));
+            std::thread::sleep(self.wall(wait.min(3600.0)));
         }
     }
 }
@@ -124,5 +158,22 @@ mod tests {
         let a = c.now();
         c.sleep_until(Seconds(a.0 + 0.001));
         assert!(c.now().0 >= a.0 + 0.001);
+    }
+
+    #[test]
+    fn a_scaled_clock_runs_faster_and_sleeps_shorter() {
+        let origin = Instant::now();
+        let c = MonotonicClock::scaled(origin, 50.0);
+        assert_eq!(c.wall(1.0), Duration::from_millis(20));
+        assert_eq!(c.instant_at(Seconds(2.0)), origin + Duration::from_millis(40));
+        let start = Instant::now();
+        let a = c.now();
+        c.sleep_until(Seconds(a.0 + 0.5));
+        // Half a clock second is 10 ms of wall time at 50×.
+        assert!(c.now().0 >= a.0 + 0.5);
+        assert!(start.elapsed() < Duration::from_millis(400), "{:?}", start.elapsed());
+        for bad in [0.0, -2.0, f64::NAN, f64::INFINITY] {
+            assert_eq!(MonotonicClock::scaled(origin, bad).speedup(), 1.0);
+        }
     }
 }

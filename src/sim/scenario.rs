@@ -23,7 +23,8 @@ use crate::link::tracker::{AutopilotTracker, TrackerConfig};
 use crate::pipeline::{AltitudeInput, Pipeline, TickInputs};
 use crate::sim::actuator::ActuatorModel;
 use crate::sim::autopilot::{AutopilotConfig, AutopilotCore, AutopilotSensors};
-use crate::sim::metrics::{AltitudeMetrics, BenchThrustError, ErrorStats, StepResponse};
+use crate::sim::metrics::StepResponse;
+use crate::sim::script::{Reported, Script};
 use crate::sim::trace::TraceRow;
 use crate::sim::world::{World, WorldConfig};
 use crate::units::Seconds;
@@ -239,16 +240,8 @@ fn throttle_for(model: &ActuatorModel, thrust_g: f64, volts: f64) -> f64 {
 /// Range of the current sensor the hover flight needs, A.
 const FLIGHT_SENSOR_RANGE_A: f64 = 150.0;
 
-/// Scenario timeline constants.
-const REST_BEFORE_S: f64 = 5.0;
-const TAKEOFF_ALT_M: f64 = 5.0;
-const STEP_EVERY_S: f64 = 180.0;
-const STEP_SIZE_M: f64 = 1.0;
-const STEP_WINDOW_S: f64 = 30.0;
-const SETTLE_BAND_M: f64 = 0.1;
-const END_SOC_PCT: f64 = 10.0;
 /// Rate of the altitude stream socpilot asks for in set-point mode.
-const ALTITUDE_STREAM_HZ: f64 = 50.0;
+pub(crate) const ALTITUDE_STREAM_HZ: f64 = 50.0;
 
 /// The companion computer: socpilot.
 const COMPANION: Identity = Identity::new(SystemId(1), ComponentId::ONBOARD_COMPUTER);
@@ -258,12 +251,8 @@ pub fn run(opts: &RunOptions) -> Result<RunResult, ScenarioError> {
     run_with_progress(opts, &mut |_| {})
 }
 
-/// As [`run`], calling `progress` now and then with the fraction done
-/// (0..1, by discharge towards the end SOC, or by time when cut short).
-pub fn run_with_progress(
-    opts: &RunOptions,
-    progress: &mut dyn FnMut(f64),
-) -> Result<RunResult, ScenarioError> {
+/// Checks that `opts.mode` applies to `opts.scenario`.
+pub(crate) fn check_mode(opts: &RunOptions) -> Result<(), ScenarioError> {
     let allowed = SimMode::for_scenario(opts.scenario);
     if !allowed.contains(&opts.mode) {
         return Err(ScenarioError::ModeNotApplicable {
@@ -277,57 +266,39 @@ pub fn run_with_progress(
         });
     }
     opts.world.validate()?;
+    Ok(())
+}
+
+/// As [`run`], calling `progress` now and then with the fraction done
+/// (0..1, by discharge towards the end SOC, or by time when cut short).
+pub fn run_with_progress(
+    opts: &RunOptions,
+    progress: &mut dyn FnMut(f64),
+) -> Result<RunResult, ScenarioError> {
+    check_mode(opts)?;
     let wall = Instant::now();
     let mut r = Runner::new(opts)?;
     r.run(progress);
-    let mut result = r.finish();
+    let mut result = r.script.finish();
     result.report.wall_s = wall.elapsed().as_secs_f64();
     Ok(result)
 }
 
-/// socpilot's sampler on the simulated chip, in the world's virtual time.
-type SimSampler = Sampler<
-    crate::sim::ad7997::SimAd7997<std::sync::Arc<crate::hw::clock::ManualClock>>,
-    std::sync::Arc<crate::hw::clock::ManualClock>,
->;
-
-struct Runner<'a> {
-    opts: &'a RunOptions,
-    world: World,
-    sampler: SimSampler,
-    pipeline: Pipeline,
-    autopilot: AutopilotCore,
-    tracker: AutopilotTracker,
-    ap_header: MavHeader,
-    companion_header: MavHeader,
-    ctx: CommandContext,
-    required_mode: Option<u32>,
-    dt: f64,
-    t: f64,
-    throttle: f64,
-    next_tick: f64,
-    tick_period: f64,
-    next_trace: f64,
-    // Scenario state.
-    setpoint_m: f64,
-    takeoff_done_at: Option<f64>,
-    last_kb: f64,
-    last_soc_est: f64,
-    bench_ref_g: f64,
-    pilot_throttle: f64,
-    // Metrics.
-    thrust: Option<BenchThrustError>,
-    altitude: AltitudeMetrics,
-    soc: ErrorStats,
-    trace: Vec<TraceRow>,
-    done: bool,
+/// What a run of `opts` needs besides the world, whether lockstep or in
+/// real time: socpilot's settings for the mode, the fake autopilot's
+/// configuration and the scenario's script.
+pub(crate) struct Prepared {
+    pub settings: Settings,
+    pub autopilot: AutopilotConfig,
+    pub required_mode: Option<u32>,
+    pub hover_param: ParamId,
+    pub script: Script,
 }
 
-impl<'a> Runner<'a> {
-    fn new(opts: &'a RunOptions) -> Result<Self, ScenarioError> {
+impl Prepared {
+    pub fn new(opts: &RunOptions) -> Self {
         let mut settings = opts.settings.clone();
         let profile = settings.profile.clone();
-        let (world, chip) = World::new(&profile, &settings.config.adc, &opts.world, opts.seed);
         let model = ActuatorModel::new(profile.actuator());
         let bench_ref_g = bench_reference_g(profile.name());
         // The full pack's voltage the moment it carries the bench load (the
@@ -369,14 +340,6 @@ impl<'a> Runner<'a> {
         if opts.mode == SimMode::Setpoint {
             c.thrust.rate_hz = ALTITUDE_STREAM_HZ;
         }
-        let sampler = Sampler::new(
-            chip,
-            &c.adc,
-            &c.sampling,
-            profile.cells(),
-            world.clock().clone(),
-        )?;
-        let pipeline = Pipeline::new(&settings);
 
         let mut ap_cfg = AutopilotConfig {
             companion_system: COMPANION.system,
@@ -403,9 +366,6 @@ impl<'a> Runner<'a> {
             // the installation names the companion as that station.
             ap_cfg.params.sysid_mygcs = COMPANION.system.get();
         }
-        let autopilot = AutopilotCore::new(ap_cfg);
-        let ap_id = autopilot.identity();
-        let tracker = AutopilotTracker::new(TrackerConfig::new(ap_id.system));
         let required_mode = match opts.mode {
             SimMode::Setpoint => Some(CopterMode::GuidedNoGps.custom_mode()),
             SimMode::Rc => Some(CopterMode::Stabilize.custom_mode()),
@@ -425,8 +385,60 @@ impl<'a> Runner<'a> {
             ScenarioKind::Square => 0.5,
             ScenarioKind::Hover => 0.0,
         };
-        let thrust =
-            (opts.scenario == ScenarioKind::Bench).then(|| BenchThrustError::paper(bench_ref_g));
+        Self {
+            settings,
+            autopilot: ap_cfg,
+            required_mode,
+            hover_param,
+            script: Script::new(opts, bench_ref_g, pilot_throttle),
+        }
+    }
+}
+
+/// socpilot's sampler on the simulated chip, in the world's virtual time.
+type SimSampler = Sampler<
+    crate::sim::ad7997::SimAd7997<std::sync::Arc<crate::hw::clock::ManualClock>>,
+    std::sync::Arc<crate::hw::clock::ManualClock>,
+>;
+
+struct Runner<'a> {
+    opts: &'a RunOptions,
+    world: World,
+    sampler: SimSampler,
+    pipeline: Pipeline,
+    autopilot: AutopilotCore,
+    tracker: AutopilotTracker,
+    ap_header: MavHeader,
+    companion_header: MavHeader,
+    ctx: CommandContext,
+    required_mode: Option<u32>,
+    dt: f64,
+    t: f64,
+    throttle: f64,
+    next_tick: f64,
+    tick_period: f64,
+    reported: Reported,
+    script: Script,
+}
+
+impl<'a> Runner<'a> {
+    fn new(opts: &'a RunOptions) -> Result<Self, ScenarioError> {
+        let p = Prepared::new(opts);
+        let settings = p.settings;
+        let profile = settings.profile.clone();
+        let (world, chip) = World::new(&profile, &settings.config.adc, &opts.world, opts.seed);
+        let c = &settings.config;
+        let sampler = Sampler::new(
+            chip,
+            &c.adc,
+            &c.sampling,
+            profile.cells(),
+            world.clock().clone(),
+        )?;
+        let pipeline = Pipeline::new(&settings);
+        let autopilot = AutopilotCore::new(p.autopilot);
+        let ap_id = autopilot.identity();
+        let tracker = AutopilotTracker::new(TrackerConfig::new(ap_id.system));
         Ok(Self {
             opts,
             world,
@@ -438,28 +450,18 @@ impl<'a> Runner<'a> {
             companion_header: COMPANION.header(),
             ctx: CommandContext {
                 target: ap_id,
-                hover_param,
+                hover_param: p.hover_param,
                 time_boot_ms: 0,
                 attitude: AttitudeHold::ZeroRates,
             },
-            required_mode,
+            required_mode: p.required_mode,
             dt: 1.0 / opts.physics_hz,
             t: 0.0,
             throttle: 0.0,
             next_tick: 0.0,
             tick_period: 1.0 / settings.config.thrust.rate_hz,
-            next_trace: 0.0,
-            setpoint_m: TAKEOFF_ALT_M,
-            takeoff_done_at: None,
-            last_kb: 1.0,
-            last_soc_est: f64::NAN,
-            bench_ref_g,
-            pilot_throttle,
-            thrust,
-            altitude: AltitudeMetrics::new(STEP_WINDOW_S, SETTLE_BAND_M),
-            soc: ErrorStats::default(),
-            trace: Vec::new(),
-            done: false,
+            reported: Reported::default(),
+            script: p.script,
         })
     }
 
@@ -493,25 +495,16 @@ impl<'a> Runner<'a> {
 
     fn run(&mut self, progress: &mut dyn FnMut(f64)) {
         self.connect();
-        let now = Seconds(0.0);
-        match self.opts.scenario {
-            ScenarioKind::Hover => {}
-            _ => {
-                // Thrust stand: STABILIZE, the pilot's stick at the
-                // scenario's throttle once the pack has rested.
-                self.autopilot.set_mode(now, CopterMode::Stabilize);
-            }
-        }
+        self.script.start(&mut self.autopilot);
         let mut k: u64 = 0;
-        while !self.done {
+        while !self.script.done() {
             self.step();
             k += 1;
             if k.is_multiple_of(16_384) {
-                progress(self.fraction_done());
+                progress(self.script.fraction_done());
             }
         }
         progress(1.0);
-        self.altitude.finish();
     }
 
     fn step(&mut self) {
@@ -529,7 +522,7 @@ impl<'a> Runner<'a> {
             }
         }
 
-        self.scenario_events(&state);
+        self.script.events(self.t, &state, &mut self.autopilot);
 
         // The autopilot flies.
         let sensors = AutopilotSensors {
@@ -549,61 +542,8 @@ impl<'a> Runner<'a> {
             self.control_tick(now);
         }
 
-        self.observe(&state);
-        self.check_end(&state);
-    }
-
-    fn scenario_events(&mut self, state: &crate::sim::world::WorldState) {
-        let now = Seconds(self.t);
-        let t = self.t;
-        match self.opts.scenario {
-            ScenarioKind::Hover => {
-                if t >= REST_BEFORE_S && !self.autopilot.armed() && self.takeoff_done_at.is_none() {
-                    let _ = self.autopilot.arm(now);
-                    self.autopilot.set_mode(now, CopterMode::AltHold);
-                    self.autopilot.set_altitude_target(TAKEOFF_ALT_M);
-                }
-                if self.takeoff_done_at.is_none()
-                    && self.autopilot.armed()
-                    && (state.vertical.altitude_m - TAKEOFF_ALT_M).abs() < 0.2
-                    && state.vertical.climb_mps.abs() < 0.2
-                {
-                    self.takeoff_done_at = Some(t);
-                    if self.opts.mode == SimMode::Setpoint {
-                        self.autopilot.set_mode(now, CopterMode::GuidedNoGps);
-                        self.autopilot.set_altitude_target(self.setpoint_m);
-                    }
-                }
-                if let Some(t0) = self.takeoff_done_at {
-                    let k = ((t - t0) / STEP_EVERY_S).floor();
-                    let sp = if (k as i64) % 2 == 1 {
-                        TAKEOFF_ALT_M + STEP_SIZE_M
-                    } else {
-                        TAKEOFF_ALT_M
-                    };
-                    if sp != self.setpoint_m {
-                        self.setpoint_m = sp;
-                        self.autopilot.set_altitude_target(sp);
-                    }
-                }
-            }
-            ScenarioKind::Bench | ScenarioKind::Discharge => {
-                if t >= REST_BEFORE_S && !self.autopilot.armed() {
-                    let _ = self.autopilot.arm(now);
-                    self.autopilot.set_pilot_throttle(self.pilot_throttle);
-                }
-            }
-            ScenarioKind::Square => {
-                if t >= REST_BEFORE_S {
-                    if !self.autopilot.armed() {
-                        let _ = self.autopilot.arm(now);
-                    }
-                    let on = (((t - REST_BEFORE_S) / 60.0).floor() as i64) % 2 == 0;
-                    self.autopilot
-                        .set_pilot_throttle(if on { self.pilot_throttle } else { 0.0 });
-                }
-            }
-        }
+        self.script
+            .observe(self.t, &state, &self.autopilot, self.throttle, self.reported);
     }
 
     fn control_tick(&mut self, now: Seconds) {
@@ -611,7 +551,7 @@ impl<'a> Runner<'a> {
             .tracker
             .altitude(now, Seconds(0.5))
             .map(|a| AltitudeInput {
-                setpoint_m: self.setpoint_m,
+                setpoint_m: self.script.setpoint_m(),
                 altitude_m: a.altitude_m,
                 climb_mps: a.climb_mps,
             });
@@ -626,7 +566,7 @@ impl<'a> Runner<'a> {
         };
         // In set-point mode socpilot engages only once airborne in guided.
         let mut pre = self.tracker.preconditions(now, self.required_mode);
-        if self.opts.scenario == ScenarioKind::Hover && self.takeoff_done_at.is_none() {
+        if self.opts.scenario == ScenarioKind::Hover && !self.script.takeoff_done() {
             pre.mode_ok = false;
         }
         let out = self.pipeline.tick(&TickInputs {
@@ -635,120 +575,19 @@ impl<'a> Runner<'a> {
             altitude,
             current_output,
         });
-        self.last_kb = out.kb;
-        self.last_soc_est = if out.estimate.status == SocStatus::Unknown {
-            f64::NAN
-        } else {
-            out.estimate.soc.0
+        self.reported = Reported {
+            soc_pct: if out.estimate.status == SocStatus::Unknown {
+                f64::NAN
+            } else {
+                out.estimate.soc.0
+            },
+            kb: out.kb,
         };
         if let Some(cmd) = out.command {
             self.ctx.time_boot_ms = (now.0 * 1000.0) as u32;
             if let Ok(msg) = command_message(&cmd, &self.ctx) {
                 self.send(&msg);
             }
-        }
-    }
-
-    fn observe(&mut self, state: &crate::sim::world::WorldState) {
-        let t = self.t;
-        if let Some(m) = &mut self.thrust
-            && t >= REST_BEFORE_S + 5.0
-        {
-            m.observe(t, state.thrust_total_g);
-        }
-        if let Some(t0) = self.takeoff_done_at
-            && t > t0
-        {
-            self.altitude.observe(
-                t,
-                self.setpoint_m,
-                state.vertical.altitude_m,
-                state.vertical.altitude_m + state.baro_drift_m,
-            );
-        }
-        if self.last_soc_est.is_finite() && t >= REST_BEFORE_S {
-            self.soc.add(self.last_soc_est - state.soc_pct);
-        }
-        if self.opts.trace_interval_s > 0.0 && t + 1e-12 >= self.next_trace {
-            self.next_trace += self.opts.trace_interval_s;
-            let setpoint = match self.opts.scenario {
-                ScenarioKind::Hover => {
-                    if self.takeoff_done_at.is_some() || self.autopilot.armed() {
-                        self.autopilot.altitude_target()
-                    } else {
-                        f64::NAN
-                    }
-                }
-                ScenarioKind::Bench => self.bench_ref_g,
-                _ => f64::NAN,
-            };
-            self.trace.push(TraceRow {
-                time_s: t,
-                soc_true_pct: state.soc_pct,
-                soc_est_pct: self.last_soc_est,
-                kb: self.last_kb,
-                voltage_v: state.volts,
-                current_a: state.amps,
-                thrust_command: self.throttle,
-                thrust_g: state.thrust_total_g,
-                altitude_m: state.vertical.altitude_m,
-                setpoint,
-            });
-        }
-    }
-
-    fn fraction_done(&self) -> f64 {
-        let state = self.world.state();
-        let start = self.opts.world.start_soc_pct;
-        let by_soc = ((start - state.soc_pct) / (start - END_SOC_PCT).max(1.0)).clamp(0.0, 1.0);
-        match self.opts.max_duration_s {
-            Some(d) => by_soc.max(self.t / d).min(1.0),
-            None => by_soc,
-        }
-    }
-
-    fn check_end(&mut self, state: &crate::sim::world::WorldState) {
-        let cells = f64::from(self.opts.settings.profile.cells());
-        let loaded = state.amps > 1.0;
-        let end = match self.opts.scenario {
-            ScenarioKind::Bench | ScenarioKind::Hover => state.soc_pct <= END_SOC_PCT,
-            ScenarioKind::Discharge => loaded && state.volts / cells < 3.0,
-            ScenarioKind::Square => loaded && state.volts / cells < 3.25,
-        };
-        let cut = self.opts.max_duration_s.is_some_and(|d| self.t >= d);
-        // A run that can never end (a pack that never drains) stops at
-        // 6 simulated hours.
-        if end || cut || self.t > 6.0 * 3600.0 {
-            self.done = true;
-        }
-    }
-
-    fn finish(self) -> RunResult {
-        let hover = self.opts.scenario == ScenarioKind::Hover;
-        let report = RunReport {
-            scenario: self.opts.scenario.name(),
-            battery: format!(
-                "{} x{}",
-                self.opts.settings.profile.name(),
-                self.opts.settings.profile.spec.packs_parallel
-            ),
-            mode: self.opts.mode.name(),
-            seed: self.opts.seed,
-            thrust_error_pct: self.thrust.as_ref().and_then(|m| m.ema_rms_pct()),
-            thrust_rms_pct: self.thrust.as_ref().and_then(|m| m.plain_rms_pct()),
-            alt_max_abs_err_m: hover.then(|| self.altitude.hold().max_abs()).flatten(),
-            alt_rms_err_m: hover.then(|| self.altitude.hold().rms()).flatten(),
-            alt_consistency: hover.then(|| self.altitude.consistency()).flatten(),
-            soc_max_abs_err_pp: self.soc.max_abs(),
-            soc_rms_err_pp: self.soc.rms(),
-            final_soc_pct: self.world.state().soc_pct,
-            sim_s: self.t,
-            wall_s: 0.0,
-            steps: self.altitude.steps().to_vec(),
-        };
-        RunResult {
-            report,
-            trace: self.trace,
         }
     }
 }

@@ -1,0 +1,286 @@
+//! The scenario's side of a run, shared by the lockstep and the real-time
+//! runs: what is done to the vehicle and when (arming, take-off, the
+//! set-point steps, the pilot's throttle), when the run ends, and the
+//! figures of merit and time series, all judged on the world's truth.
+
+use crate::link::messages::CopterMode;
+use crate::sim::autopilot::AutopilotCore;
+use crate::sim::metrics::{AltitudeMetrics, BenchThrustError, ErrorStats};
+use crate::sim::scenario::{RunOptions, RunReport, RunResult, ScenarioKind, SimMode};
+use crate::sim::trace::TraceRow;
+use crate::sim::world::WorldState;
+use crate::units::Seconds;
+
+/// Scenario timeline constants.
+pub const REST_BEFORE_S: f64 = 5.0;
+pub const TAKEOFF_ALT_M: f64 = 5.0;
+const STEP_EVERY_S: f64 = 180.0;
+const STEP_SIZE_M: f64 = 1.0;
+const STEP_WINDOW_S: f64 = 30.0;
+const SETTLE_BAND_M: f64 = 0.1;
+const END_SOC_PCT: f64 = 10.0;
+
+/// What socpilot reported at the last control tick, as the script sees it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Reported {
+    /// SOC estimate, % (NaN while unknown).
+    pub soc_pct: f64,
+    pub kb: f64,
+}
+
+impl Default for Reported {
+    fn default() -> Self {
+        Self {
+            soc_pct: f64::NAN,
+            kb: 1.0,
+        }
+    }
+}
+
+/// One run's timeline and scorekeeping.
+#[derive(Debug, Clone)]
+pub struct Script {
+    scenario: ScenarioKind,
+    mode: SimMode,
+    max_duration_s: Option<f64>,
+    trace_interval_s: f64,
+    cells: f64,
+    start_soc_pct: f64,
+    battery: String,
+    seed: u64,
+    setpoint_m: f64,
+    takeoff_done_at: Option<f64>,
+    bench_ref_g: f64,
+    pilot_throttle: f64,
+    thrust: Option<BenchThrustError>,
+    altitude: AltitudeMetrics,
+    soc: ErrorStats,
+    trace: Vec<TraceRow>,
+    next_trace: f64,
+    t: f64,
+    final_soc_pct: f64,
+    done: bool,
+}
+
+impl Script {
+    /// The timeline of `opts`: the bench holds `bench_ref_g`, the pilot's
+    /// stick sits at `pilot_throttle` on the thrust stand.
+    pub fn new(opts: &RunOptions, bench_ref_g: f64, pilot_throttle: f64) -> Self {
+        let profile = &opts.settings.profile;
+        Self {
+            scenario: opts.scenario,
+            mode: opts.mode,
+            max_duration_s: opts.max_duration_s,
+            trace_interval_s: opts.trace_interval_s,
+            cells: f64::from(profile.cells()),
+            start_soc_pct: opts.world.start_soc_pct,
+            battery: format!("{} x{}", profile.name(), profile.spec.packs_parallel),
+            seed: opts.seed,
+            setpoint_m: TAKEOFF_ALT_M,
+            takeoff_done_at: None,
+            bench_ref_g,
+            pilot_throttle,
+            thrust: (opts.scenario == ScenarioKind::Bench)
+                .then(|| BenchThrustError::paper(bench_ref_g)),
+            altitude: AltitudeMetrics::new(STEP_WINDOW_S, SETTLE_BAND_M),
+            soc: ErrorStats::default(),
+            trace: Vec::new(),
+            next_trace: 0.0,
+            t: 0.0,
+            final_soc_pct: opts.world.start_soc_pct,
+            done: false,
+        }
+    }
+
+    /// The altitude the scenario asks for now, m.
+    pub fn setpoint_m(&self) -> f64 {
+        self.setpoint_m
+    }
+
+    /// Whether the vehicle has reached its hover after take-off (socpilot
+    /// may take over from then on).
+    pub fn takeoff_done(&self) -> bool {
+        self.takeoff_done_at.is_some()
+    }
+
+    pub fn done(&self) -> bool {
+        self.done
+    }
+
+    /// Before the first step: a thrust stand flies in STABILIZE.
+    pub fn start(&mut self, core: &mut AutopilotCore) {
+        if self.scenario != ScenarioKind::Hover {
+            core.set_mode(Seconds(0.0), CopterMode::Stabilize);
+        }
+    }
+
+    /// What the scenario does to the autopilot at `t`, given the world's
+    /// `state`. Returns the new altitude set-point when it changes.
+    pub fn events(&mut self, t: f64, state: &WorldState, core: &mut AutopilotCore) -> Option<f64> {
+        let now = Seconds(t);
+        self.t = t;
+        let before = self.setpoint_m;
+        match self.scenario {
+            ScenarioKind::Hover => {
+                if t >= REST_BEFORE_S && !core.armed() && self.takeoff_done_at.is_none() {
+                    let _ = core.arm(now);
+                    core.set_mode(now, CopterMode::AltHold);
+                    core.set_altitude_target(TAKEOFF_ALT_M);
+                }
+                if self.takeoff_done_at.is_none()
+                    && core.armed()
+                    && (state.vertical.altitude_m - TAKEOFF_ALT_M).abs() < 0.2
+                    && state.vertical.climb_mps.abs() < 0.2
+                {
+                    self.takeoff_done_at = Some(t);
+                    if self.mode == SimMode::Setpoint {
+                        core.set_mode(now, CopterMode::GuidedNoGps);
+                        core.set_altitude_target(self.setpoint_m);
+                    }
+                    return Some(self.setpoint_m);
+                }
+                if let Some(t0) = self.takeoff_done_at {
+                    let k = ((t - t0) / STEP_EVERY_S).floor();
+                    let sp = if (k as i64) % 2 == 1 {
+                        TAKEOFF_ALT_M + STEP_SIZE_M
+                    } else {
+                        TAKEOFF_ALT_M
+                    };
+                    if sp != self.setpoint_m {
+                        self.setpoint_m = sp;
+                        core.set_altitude_target(sp);
+                    }
+                }
+            }
+            ScenarioKind::Bench | ScenarioKind::Discharge => {
+                if t >= REST_BEFORE_S && !core.armed() {
+                    let _ = core.arm(now);
+                    core.set_pilot_throttle(self.pilot_throttle);
+                }
+            }
+            ScenarioKind::Square => {
+                if t >= REST_BEFORE_S {
+                    if !core.armed() {
+                        let _ = core.arm(now);
+                    }
+                    let on = (((t - REST_BEFORE_S) / 60.0).floor() as i64) % 2 == 0;
+                    core.set_pilot_throttle(if on { self.pilot_throttle } else { 0.0 });
+                }
+            }
+        }
+        (self.setpoint_m != before).then_some(self.setpoint_m)
+    }
+
+    /// Scores the instant `t`: the world's `state`, the throttle the
+    /// autopilot commands and what socpilot last reported.
+    pub fn observe(
+        &mut self,
+        t: f64,
+        state: &WorldState,
+        core: &AutopilotCore,
+        throttle: f64,
+        reported: Reported,
+    ) {
+        self.t = t;
+        self.final_soc_pct = state.soc_pct;
+        if let Some(m) = &mut self.thrust
+            && t >= REST_BEFORE_S + 5.0
+        {
+            m.observe(t, state.thrust_total_g);
+        }
+        if let Some(t0) = self.takeoff_done_at
+            && t > t0
+        {
+            self.altitude.observe(
+                t,
+                self.setpoint_m,
+                state.vertical.altitude_m,
+                state.vertical.altitude_m + state.baro_drift_m,
+            );
+        }
+        if reported.soc_pct.is_finite() && t >= REST_BEFORE_S {
+            self.soc.add(reported.soc_pct - state.soc_pct);
+        }
+        if self.trace_interval_s > 0.0 && t + 1e-12 >= self.next_trace {
+            self.next_trace += self.trace_interval_s;
+            let setpoint = match self.scenario {
+                ScenarioKind::Hover => {
+                    if self.takeoff_done_at.is_some() || core.armed() {
+                        core.altitude_target()
+                    } else {
+                        f64::NAN
+                    }
+                }
+                ScenarioKind::Bench => self.bench_ref_g,
+                _ => f64::NAN,
+            };
+            self.trace.push(TraceRow {
+                time_s: t,
+                soc_true_pct: state.soc_pct,
+                soc_est_pct: reported.soc_pct,
+                kb: reported.kb,
+                voltage_v: state.volts,
+                current_a: state.amps,
+                thrust_command: throttle,
+                thrust_g: state.thrust_total_g,
+                altitude_m: state.vertical.altitude_m,
+                setpoint,
+            });
+        }
+        self.check_end(t, state);
+    }
+
+    /// The fraction of the run done (0..1, by discharge towards the end
+    /// SOC, or by time when cut short).
+    pub fn fraction_done(&self) -> f64 {
+        let by_soc = ((self.start_soc_pct - self.final_soc_pct)
+            / (self.start_soc_pct - END_SOC_PCT).max(1.0))
+        .clamp(0.0, 1.0);
+        match self.max_duration_s {
+            Some(d) => by_soc.max(self.t / d).min(1.0),
+            None => by_soc,
+        }
+    }
+
+    fn check_end(&mut self, t: f64, state: &WorldState) {
+        let loaded = state.amps > 1.0;
+        let end = match self.scenario {
+            ScenarioKind::Bench | ScenarioKind::Hover => state.soc_pct <= END_SOC_PCT,
+            ScenarioKind::Discharge => loaded && state.volts / self.cells < 3.0,
+            ScenarioKind::Square => loaded && state.volts / self.cells < 3.25,
+        };
+        let cut = self.max_duration_s.is_some_and(|d| t >= d);
+        // A run that can never end (a pack that never drains) stops at
+        // 6 simulated hours.
+        if end || cut || t > 6.0 * 3600.0 {
+            self.done = true;
+        }
+    }
+
+    /// The run's figures and time series (`wall_s` left for the caller).
+    pub fn finish(mut self) -> RunResult {
+        self.altitude.finish();
+        let hover = self.scenario == ScenarioKind::Hover;
+        let report = RunReport {
+            scenario: self.scenario.name(),
+            battery: self.battery,
+            mode: self.mode.name(),
+            seed: self.seed,
+            thrust_error_pct: self.thrust.as_ref().and_then(|m| m.ema_rms_pct()),
+            thrust_rms_pct: self.thrust.as_ref().and_then(|m| m.plain_rms_pct()),
+            alt_max_abs_err_m: hover.then(|| self.altitude.hold().max_abs()).flatten(),
+            alt_rms_err_m: hover.then(|| self.altitude.hold().rms()).flatten(),
+            alt_consistency: hover.then(|| self.altitude.consistency()).flatten(),
+            soc_max_abs_err_pp: self.soc.max_abs(),
+            soc_rms_err_pp: self.soc.rms(),
+            final_soc_pct: self.final_soc_pct,
+            sim_s: self.t,
+            wall_s: 0.0,
+            steps: self.altitude.steps().to_vec(),
+        };
+        RunResult {
+            report,
+            trace: self.trace,
+        }
+    }
+}
