@@ -152,6 +152,15 @@ pub struct SimArgs {
     /// picks a free port (printed at start). Default udpin:127.0.0.1:14550.
     #[arg(long, value_name = "CONN")]
     pub listen: Option<String>,
+    /// Fly the companion service itself (the unchanged `socpilot run`,
+    /// sensor.source = "sim" on the world's pack) against the fake
+    /// autopilot over UDP on loopback, in real time times --speedup,
+    /// instead of the lockstep loop.
+    #[arg(long, conflicts_with = "autopilot_only")]
+    pub realtime: bool,
+    /// Simulated seconds per wall-clock second for --realtime (1–200).
+    #[arg(long, value_name = "N", requires = "realtime", default_value_t = crate::sim::realtime::DEFAULT_SPEEDUP)]
+    pub speedup: f64,
 }
 
 /// Where `socpilot sim --autopilot-only` listens without `--listen`.
@@ -704,7 +713,38 @@ fn sim_scenario(args: &SimArgs) -> ExitCode {
                 b.set_position((f * 1000.0) as u64);
             }
         };
-        let result = crate::sim::scenario::run_with_progress(&opts, &mut on_progress);
+        let result = if args.realtime {
+            if let Some(b) = &bar {
+                b.set_message(format!(
+                    "{} {} (real time)",
+                    args.scenario.name(),
+                    mode.name()
+                ));
+                b.enable_steady_tick(std::time::Duration::from_millis(200));
+            }
+            match crate::sim::realtime::run(&opts, args.speedup) {
+                Ok(r) => {
+                    for p in r.honesty.problems() {
+                        eprintln!("socpilot: sim: warning: {} mode: {p}", mode.name());
+                    }
+                    Ok(r.run)
+                }
+                Err(
+                    e @ (crate::sim::realtime::RealtimeError::Scenario(_)
+                    | crate::sim::realtime::RealtimeError::Speedup(_)),
+                ) => Err(e.to_string()),
+                Err(e) => {
+                    if let Some(b) = &bar {
+                        b.finish_and_clear();
+                    }
+                    eprintln!("socpilot: sim: {e}");
+                    return ExitCode::from(69);
+                }
+            }
+        } else {
+            crate::sim::scenario::run_with_progress(&opts, &mut on_progress)
+                .map_err(|e| e.to_string())
+        };
         if let Some(b) = &bar {
             b.finish_and_clear();
         }

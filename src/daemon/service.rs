@@ -740,7 +740,10 @@ fn interval(period: Duration) -> tokio::time::Interval {
 
 /// Runs the service until `shutdown` completes; then releases the output,
 /// saves the state and returns.
-pub async fn run(settings: Settings, shutdown: impl Future<Output = ()>) -> Result<(), DaemonError> {
+pub async fn run(
+    settings: Settings,
+    shutdown: impl Future<Output = ()>,
+) -> Result<(), DaemonError> {
     run_in(settings, Runtime::default(), shutdown).await
 }
 

@@ -165,13 +165,20 @@ mod tests {
         let origin = Instant::now();
         let c = MonotonicClock::scaled(origin, 50.0);
         assert_eq!(c.wall(1.0), Duration::from_millis(20));
-        assert_eq!(c.instant_at(Seconds(2.0)), origin + Duration::from_millis(40));
+        assert_eq!(
+            c.instant_at(Seconds(2.0)),
+            origin + Duration::from_millis(40)
+        );
         let start = Instant::now();
         let a = c.now();
         c.sleep_until(Seconds(a.0 + 0.5));
         // Half a clock second is 10 ms of wall time at 50×.
         assert!(c.now().0 >= a.0 + 0.5);
-        assert!(start.elapsed() < Duration::from_millis(400), "{:?}", start.elapsed());
+        assert!(
+            start.elapsed() < Duration::from_millis(400),
+            "{:?}",
+            start.elapsed()
+        );
         for bad in [0.0, -2.0, f64::NAN, f64::INFINITY] {
             assert_eq!(MonotonicClock::scaled(origin, bad).speedup(), 1.0);
         }

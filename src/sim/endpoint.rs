@@ -39,6 +39,19 @@ use crate::units::Seconds;
 pub trait Plant: Send {
     /// Advances the world by `dt` s with the motors at `throttle`.
     fn step(&mut self, dt: f64, throttle: f64) -> AutopilotSensors;
+
+    /// After each world step, before the autopilot's: a scenario acts on
+    /// the autopilot here (arms it, changes mode, moves the target), as
+    /// the lockstep runs do at the same point of the step.
+    fn drive(&mut self, _now: Seconds, _core: &mut AutopilotCore) {}
+
+    /// After the autopilot's step, with the throttle it commands.
+    fn observe(&mut self, _now: Seconds, _core: &AutopilotCore, _throttle: f64) {}
+
+    /// Whether the run is over; the endpoint then stops by itself.
+    fn finished(&self) -> bool {
+        false
+    }
 }
 
 const G: f64 = 9.80665;
@@ -205,6 +218,9 @@ pub struct EndpointConfig {
     /// Messages buffered each way between the link and the physics.
     /// Default 1024.
     pub queue_len: usize,
+    /// The wall-clock instant simulated time 0 stands for (default: when
+    /// [`Endpoint::run`] starts), so a companion's clock can share it.
+    pub origin: Option<std::time::Instant>,
 }
 
 impl Default for EndpointConfig {
@@ -213,6 +229,7 @@ impl Default for EndpointConfig {
             physics_hz: 200.0,
             speedup: 1.0,
             queue_len: 1024,
+            origin: None,
         }
     }
 }
@@ -269,6 +286,8 @@ pub struct Finished<P> {
     pub sim_time: Seconds,
     /// Outgoing messages dropped because the link was slow or absent.
     pub dropped: u64,
+    /// Simulated time lost because the host could not keep up.
+    pub lag: Seconds,
 }
 
 /// The fake autopilot and its world, ready to run on a link.
@@ -347,7 +366,7 @@ impl<P: Plant> Endpoint<P> {
         let tick = Duration::from_secs_f64((dt / config.speedup).max(0.001));
         let mut ticker = tokio::time::interval(tick);
         ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
-        let start = Instant::now();
+        let start = config.origin.map_or_else(Instant::now, Instant::from_std);
         // Wall time lost to overload, so simulated time lags rather than
         // bursts when the host catches up.
         let mut lag = 0.0;
@@ -382,13 +401,18 @@ impl<P: Plant> Endpoint<P> {
                         steps += 1;
                         sim_t = steps as f64 * dt;
                         let sensors = plant.step(dt, throttle);
+                        plant.drive(Seconds(sim_t), &mut core);
                         throttle = core.step(Seconds(sim_t), dt, &sensors);
+                        plant.observe(Seconds(sim_t), &core, throttle);
                         for m in core.telemetry(Seconds(sim_t)) {
                             sender.send(m);
                         }
                         n += 1;
                     }
                     status.send_replace(core.status());
+                    if plant.finished() {
+                        break;
+                    }
                 }
                 Some((h, m)) = in_rx.recv() => {
                     for reply in core.handle(Seconds(sim_t), &h, &m) {
@@ -412,6 +436,7 @@ impl<P: Plant> Endpoint<P> {
             plant,
             sim_time: Seconds(sim_t),
             dropped: sender.dropped,
+            lag: Seconds(lag),
         })
     }
 }

@@ -49,6 +49,25 @@ pub fn render_table(reports: &[RunReport]) -> String {
             r.speedup(),
         ));
     }
+    for r in reports {
+        if let Some(h) = &r.realtime {
+            s.push_str(&format!(
+                "{:<12} real time over UDP: {:.0}x asked, {:.1}x achieved, world lag {:.2} s, \
+                 {:.1} control ticks/s, oldest sample {:.0} ms, {} override release(s), \
+                 {} BATTERY_STATUS received, {}/{} altitude targets accepted\n",
+                r.mode,
+                h.speedup_requested,
+                h.speedup_achieved,
+                h.world_lag_s,
+                h.control_ticks_per_s,
+                h.max_sample_age_ms,
+                h.override_releases,
+                h.battery_status_received,
+                h.altitude_targets_accepted,
+                h.altitude_targets_sent,
+            ));
+        }
+    }
     s.push_str(
         "thrust e%: the paper's bench metric RMS(EMA(thrust) - T_ref)/T_ref; alt: true altitude \
          against the set-point outside the 30 s after each step; consist: largest step IAE over \

@@ -195,6 +195,9 @@ pub struct RunReport {
     /// Per set-point step (hover).
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub steps: Vec<StepResponse>,
+    /// For a real-time run (`--realtime`): whether the host kept up.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub realtime: Option<crate::sim::realtime::Honesty>,
 }
 
 impl RunReport {
@@ -542,8 +545,13 @@ impl<'a> Runner<'a> {
             self.control_tick(now);
         }
 
-        self.script
-            .observe(self.t, &state, &self.autopilot, self.throttle, self.reported);
+        self.script.observe(
+            self.t,
+            &state,
+            &self.autopilot,
+            self.throttle,
+            self.reported,
+        );
     }
 
     fn control_tick(&mut self, now: Seconds) {

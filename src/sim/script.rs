@@ -277,6 +277,7 @@ impl Script {
             sim_s: self.t,
             wall_s: 0.0,
             steps: self.altitude.steps().to_vec(),
+            realtime: None,
         };
         RunResult {
             report,
