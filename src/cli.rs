@@ -197,6 +197,22 @@ pub enum BenchWhich {
         #[arg(long)]
         json: bool,
     },
+    /// Latency from a sample to its BATTERY_STATUS on the wire: the
+    /// service on the simulated chip, a ground station on loopback UDP.
+    Latency {
+        /// Seconds to measure (after 2 s of warm-up).
+        #[arg(long, default_value_t = 30.0)]
+        duration_s: f64,
+        /// Sampler rate.
+        #[arg(long, default_value_t = 512.0)]
+        rate_hz: f64,
+        /// BATTERY_STATUS rate.
+        #[arg(long, default_value_t = 10.0)]
+        battery_hz: f64,
+        /// Print JSON instead of a table.
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 /// Runs the parsed command line.
@@ -214,6 +230,12 @@ pub fn run(cli: Cli) -> ExitCode {
                 start_soc,
                 json,
             } => bench_accuracy(seed, rate_hz, start_soc, json),
+            BenchWhich::Latency {
+                duration_s,
+                rate_hz,
+                battery_hz,
+                json,
+            } => bench_latency(duration_s, rate_hz, battery_hz, json),
         },
         Command::Probe {
             config,
@@ -419,6 +441,33 @@ fn profiles(file: Option<&Path>) -> ExitCode {
     };
     let text: String = list.iter().map(|p| profile_line(p) + "\n").collect();
     emit(&text)
+}
+
+fn bench_latency(duration_s: f64, rate_hz: f64, battery_hz: f64, json: bool) -> ExitCode {
+    use crate::bench::latency::{LatencyConfig, LatencyError, render, run};
+    let cfg = LatencyConfig {
+        duration_s,
+        sample_rate_hz: rate_hz,
+        battery_status_hz: battery_hz,
+    };
+    match run(&cfg) {
+        Ok(r) if json => match serde_json::to_string_pretty(&r) {
+            Ok(s) => emit(&(s + "\n")),
+            Err(e) => {
+                eprintln!("socpilot: {e}");
+                ExitCode::FAILURE
+            }
+        },
+        Ok(r) => emit(&render(&r)),
+        Err(e @ LatencyError::Invalid(_)) => {
+            eprintln!("socpilot: bench latency: {e}");
+            ExitCode::from(2)
+        }
+        Err(e) => {
+            eprintln!("socpilot: bench latency: {e}");
+            ExitCode::FAILURE
+        }
+    }
 }
 
 fn bench_accuracy(seed: u64, rate_hz: f64, start_soc: f64, json: bool) -> ExitCode {

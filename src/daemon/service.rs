@@ -656,9 +656,10 @@ impl Service {
             cell_volts: None,
             data: self.data_health(),
         };
+        let sent_at = self.now();
         self.send_from(self.battery, &telemetry::battery_status(&report));
         self.observe(Observation::BatteryStatus {
-            sent_at: self.now(),
+            sent_at,
             sample_t: self.last_good_sample,
         });
         self.send_from(
