@@ -6,7 +6,15 @@ use std::process::Command;
 #[test]
 fn latency_bench_reports_paired_frames() {
     let out = Command::new(env!("CARGO_BIN_EXE_socpilot"))
-        .args(["bench", "latency", "--duration-s", "1", "--battery-hz", "20", "--json"])
+        .args([
+            "bench",
+            "latency",
+            "--duration-s",
+            "1",
+            "--battery-hz",
+            "20",
+            "--json",
+        ])
         .env("RUST_LOG", "warn")
         .output()
         .unwrap();

@@ -40,6 +40,12 @@ struct Rig {
 }
 
 fn autopilot(params: impl FnOnce(&mut AutopilotConfig)) -> Rig {
+    autopilot_on(Listen::bind("udpin:127.0.0.1:0").unwrap(), params)
+}
+
+/// The fake autopilot on `listen` (its address, if a socket, for
+/// [`Rig::ap_endpoint`]).
+fn autopilot_on(listen: Listen, params: impl FnOnce(&mut AutopilotConfig)) -> Rig {
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
@@ -47,8 +53,9 @@ fn autopilot(params: impl FnOnce(&mut AutopilotConfig)) -> Rig {
         .unwrap();
     let mut cfg = AutopilotConfig::default();
     params(&mut cfg);
-    let listen = Listen::bind("udpin:127.0.0.1:0").unwrap();
-    let ap_addr = listen.local_addr().unwrap();
+    let ap_addr = listen
+        .local_addr()
+        .unwrap_or_else(|| std::net::SocketAddr::from(([127, 0, 0, 1], 0)));
     let endpoint = Endpoint::new(
         AutopilotCore::new(cfg),
         PointMass::hexarotor(),
@@ -85,6 +92,26 @@ impl Rig {
         let (tx, rx) = tokio::sync::oneshot::channel::<()>();
         let handle = self.runtime.spawn(async move {
             socpilot::daemon::service::run(s, async move {
+                let _ = rx.await;
+            })
+            .await
+            .expect("daemon runs");
+        });
+        (tx, handle)
+    }
+
+    /// As [`Rig::start_daemon`], on `runtime` (a chip of the test's own).
+    fn start_daemon_in(
+        &self,
+        s: Settings,
+        runtime: socpilot::daemon::service::Runtime,
+    ) -> (
+        tokio::sync::oneshot::Sender<()>,
+        tokio::task::JoinHandle<()>,
+    ) {
+        let (tx, rx) = tokio::sync::oneshot::channel::<()>();
+        let handle = self.runtime.spawn(async move {
+            socpilot::daemon::service::run_in(s, runtime, async move {
                 let _ = rx.await;
             })
             .await
@@ -195,7 +222,10 @@ fn rc_override_only_while_armed_and_released_cleanly() {
         Duration::from_secs(2),
         |_, m| matches!(m, MavMessage::RC_CHANNELS_OVERRIDE(o) if o.chan3_raw == 0),
     );
-    assert!(released.is_some(), "no release");
+    assert!(
+        released.is_some(),
+        "no release after the disarm over serial"
+    );
     let t0 = Instant::now();
     let late = gcs.wait_for(Duration::from_millis(500), |_, m| {
         matches!(m, MavMessage::RC_CHANNELS_OVERRIDE(o) if o.chan3_raw != 0 && o.chan3_raw != u16::MAX)
@@ -441,6 +471,184 @@ fn the_autopilot_power_module_can_be_the_sensor() {
         (15_500..=17_000).contains(&b.voltages[0]),
         "{:?}",
         b.voltages
+    );
+    stop.send(()).unwrap();
+    rig.runtime.block_on(done).unwrap();
+}
+
+/// A simulated AD7997 on a full pack at rest, with its fault switch.
+fn chip(
+    s: &Settings,
+) -> (
+    socpilot::sim::ad7997::SimAd7997<std::sync::Arc<socpilot::hw::clock::ManualClock>>,
+    socpilot::sim::ad7997::SimControl,
+) {
+    use socpilot::sim::ad7997::{SimAd7997, SimPack, sensor_chain};
+    let pack = SimPack::new(
+        &s.profile,
+        socpilot::battery::model::Mismatch::NONE,
+        1.0,
+        socpilot::units::Seconds(0.0),
+        Box::new(|_| 0.0),
+    );
+    let chain = sensor_chain(&s.config.adc, &socpilot::sim::sensors::SensorModel::ideal());
+    let clock = std::sync::Arc::new(socpilot::hw::clock::ManualClock::new(0.0));
+    SimAd7997::new(&s.config.adc, chain, pack, clock, 1)
+}
+
+#[test]
+fn a_dead_sensor_stops_the_override_and_it_comes_back() {
+    use socpilot::sim::ad7997::Fault;
+    let rig = autopilot(|c| c.params.sysid_mygcs = 1);
+    let gcs = Gcs::new();
+    let s = settings(
+        ThrustMode::Rc,
+        vec![rig.ap_endpoint(), gcs.endpoint()],
+        None,
+    );
+    let (chip, control) = chip(&s);
+    let (stop, done) = rig.start_daemon_in(
+        s,
+        socpilot::daemon::service::Runtime {
+            sim_chip: Some(chip),
+            ephemeral: true,
+            ..Default::default()
+        },
+    );
+    rig.autopilot.with_core(|c, now| {
+        c.set_mode(now, CopterMode::Stabilize);
+        let _ = c.arm(now);
+    });
+    let overriding = |m: &MavMessage| matches!(m, MavMessage::RC_CHANNELS_OVERRIDE(o) if o.chan3_raw != 0 && o.chan3_raw != u16::MAX);
+    let released =
+        |m: &MavMessage| matches!(m, MavMessage::RC_CHANNELS_OVERRIDE(o) if o.chan3_raw == 0);
+    assert!(
+        gcs.wait_for(Duration::from_secs(5), |_, m| overriding(m))
+            .is_some(),
+        "no override on a healthy sensor"
+    );
+    // The chip stops answering: the data turn stale 100 ms after the last
+    // good sample, and the override must stop within 100 ms of that.
+    control.inject(Fault::NoAcknowledge, None);
+    let failed_at = Instant::now();
+    let mut last_command = failed_at;
+    let release = gcs.wait_for(Duration::from_secs(2), |_, m| {
+        if overriding(m) {
+            last_command = Instant::now();
+        }
+        released(m)
+    });
+    assert!(release.is_some(), "the RC channel was not released");
+    let released_after = failed_at.elapsed();
+    let stopped_after = last_command.duration_since(failed_at);
+    eprintln!("last command {stopped_after:?}, release {released_after:?} after the sensor died");
+    assert!(
+        stopped_after <= Duration::from_millis(200),
+        "commands went on {stopped_after:?} after the sensor died"
+    );
+    // No command while the sensor is dead; a STATUSTEXT says why.
+    let mut said_stale = false;
+    let late = gcs.wait_for(Duration::from_millis(600), |_, m| {
+        if let MavMessage::STATUSTEXT(t) = m {
+            let text = String::from_utf8_lossy(&t.text.to_vec()).to_string();
+            said_stale |= text.contains("stale");
+        }
+        overriding(m)
+    });
+    assert!(late.is_none(), "override on stale data");
+    // BATTERY_STATUS says the data are bad (not a silent last value).
+    let bs = gcs.wait_for(Duration::from_secs(2), |h, m| {
+        h.component_id == 180 && matches!(m, MavMessage::BATTERY_STATUS(_))
+    });
+    let Some((_, MavMessage::BATTERY_STATUS(b))) = bs else {
+        panic!("no BATTERY_STATUS while stale")
+    };
+    assert_ne!(
+        b.charge_state,
+        mavlink::dialects::common::MavBatteryChargeState::MAV_BATTERY_CHARGE_STATE_OK,
+        "{b:?}"
+    );
+    // The chip answers again: the sampler recovers by itself and the
+    // override resumes.
+    control.clear_faults();
+    let back = gcs.wait_for(Duration::from_secs(5), |_, m| {
+        if let MavMessage::STATUSTEXT(t) = m {
+            let text = String::from_utf8_lossy(&t.text.to_vec()).to_string();
+            said_stale |= text.contains("stale");
+        }
+        overriding(m)
+    });
+    assert!(back.is_some(), "no override after the sensor came back");
+    assert!(said_stale, "no STATUSTEXT about stale data");
+    stop.send(()).unwrap();
+    rig.runtime.block_on(done).unwrap();
+}
+
+#[test]
+fn the_override_reaches_the_autopilot_over_a_serial_cable() {
+    use socpilot::sim::autopilot::ThrottleSource;
+    // The companion's UART and the autopilot's TELEM port, joined by a
+    // null-modem cable made of two pseudo-terminals.
+    let cable = support::NullModem::new();
+    let rig = autopilot_on(
+        Listen::bind(&format!("serial:{}:921600", cable.b)).unwrap(),
+        |c| c.params.sysid_mygcs = 1,
+    );
+    let gcs = Gcs::new();
+    let (stop, done) = rig.start_daemon(settings(
+        ThrustMode::Rc,
+        vec![format!("serial:{}:921600", cable.a), gcs.endpoint()],
+        None,
+    ));
+    // The autopilot's heartbeat crossed the cable: the daemon knows it and
+    // asked for its sag-compensation parameters, so a STATUSTEXT about the
+    // connection is not needed; arm and wait for the override to arrive.
+    rig.autopilot.with_core(|c, now| {
+        c.set_mode(now, CopterMode::Stabilize);
+        let _ = c.arm(now);
+    });
+    let mut status = rig.ap_status.clone();
+    let got = rig.runtime.block_on(async {
+        tokio::time::timeout(
+            Duration::from_secs(10),
+            // Drop the watch guard at once: holding it would block the
+            // fake autopilot's next status update.
+            async {
+                status
+                    .wait_for(|s| s.source == ThrottleSource::RcOverride)
+                    .await
+                    .map(|_| ())
+            },
+        )
+        .await
+    });
+    assert!(
+        matches!(got, Ok(Ok(_))),
+        "the autopilot never flew on the serial override: {:?}",
+        *rig.ap_status.borrow()
+    );
+    // Disarm: the release crosses the cable too.
+    rig.autopilot.with_core(|c, now| {
+        let _ = c.disarm(now, true);
+    });
+    // Disarm: the heartbeat saying so crosses the cable, and the release
+    // comes back within 100 ms of it (plus one heartbeat period at most).
+    let released = gcs.wait_for(
+        Duration::from_secs(2),
+        |_, m| matches!(m, MavMessage::RC_CHANNELS_OVERRIDE(o) if o.chan3_raw == 0),
+    );
+    assert!(
+        released.is_some(),
+        "no release after the disarm over serial"
+    );
+    let t0 = Instant::now();
+    let late = gcs.wait_for(Duration::from_millis(500), |_, m| {
+        matches!(m, MavMessage::RC_CHANNELS_OVERRIDE(o) if o.chan3_raw != 0 && o.chan3_raw != u16::MAX)
+    });
+    assert!(
+        late.is_none(),
+        "override after disarm ({:?} later)",
+        t0.elapsed()
     );
     stop.send(()).unwrap();
     rig.runtime.block_on(done).unwrap();

@@ -8,7 +8,6 @@
 use std::future::Future;
 use std::io::{Read, Write};
 use std::net::SocketAddr;
-use std::os::fd::{FromRawFd, OwnedFd};
 use std::time::{Duration, Instant};
 
 use mavlink::dialects::common::{HEARTBEAT_DATA, MavAutopilot, MavMessage, MavType};
@@ -20,6 +19,8 @@ use socpilot::link::endpoint::{
 use socpilot::link::ids::{ComponentId, Identity, SystemId};
 use tokio::sync::oneshot;
 use tokio::task::JoinHandle;
+
+mod support;
 
 const COMPANION: Identity = Identity::new(SystemId(1), ComponentId::ONBOARD_COMPUTER);
 const AP: Identity = Identity::new(SystemId(1), ComponentId::AUTOPILOT);
@@ -329,41 +330,12 @@ async fn one_send_reaches_every_endpoint() {
     tcp_gcs.shutdown().await;
 }
 
-/// A pseudo-terminal: the master for the test, the slave's path for the
-/// endpoint (in raw mode, as a UART would be).
+/// A pseudo-terminal whose slave only the endpoint holds: closing the
+/// master makes the device disappear.
 fn pty() -> (std::fs::File, String) {
-    let (mut master, mut slave) = (0, 0);
-    // SAFETY: openpty writes two descriptors into the given ints; the name,
-    // termios and window size arguments may be null.
-    let rc = unsafe {
-        libc::openpty(
-            &mut master,
-            &mut slave,
-            std::ptr::null_mut(),
-            std::ptr::null(),
-            std::ptr::null(),
-        )
-    };
-    assert_eq!(rc, 0, "openpty: {}", std::io::Error::last_os_error());
-    // SAFETY: both descriptors were just opened and are owned here alone.
-    let (master, slave) = unsafe { (OwnedFd::from_raw_fd(master), OwnedFd::from_raw_fd(slave)) };
-    let mut buf = [0 as libc::c_char; 128];
-    // SAFETY: buf is writable for its length; slave is an open descriptor.
-    let rc = unsafe {
-        use std::os::fd::AsRawFd;
-        let mut t: libc::termios = std::mem::zeroed();
-        assert_eq!(libc::tcgetattr(slave.as_raw_fd(), &mut t), 0);
-        libc::cfmakeraw(&mut t);
-        assert_eq!(libc::tcsetattr(slave.as_raw_fd(), libc::TCSANOW, &t), 0);
-        libc::ttyname_r(slave.as_raw_fd(), buf.as_mut_ptr(), buf.len())
-    };
-    assert_eq!(rc, 0, "ttyname_r");
-    // SAFETY: ttyname_r wrote a NUL-terminated string into buf.
-    let path = unsafe { std::ffi::CStr::from_ptr(buf.as_ptr()) }
-        .to_string_lossy()
-        .into_owned();
+    let (master, slave, path) = support::pty();
     drop(slave);
-    (std::fs::File::from(master), path)
+    (master, path)
 }
 
 #[tokio::test]

@@ -180,14 +180,15 @@ async fn run_async(cfg: &LatencyConfig) -> Result<LatencyReport, LatencyError> {
     // service stamps a frame before handing it to the link; frames are
     // 1/rate apart, far more than the link takes).
     for at in arrivals.iter().filter(|at| **at >= warm_up) {
-        let Some(&(sent_at, sample_t)) = sent
-            .iter()
-            .rev()
-            .find(|(s, _)| clock.instant_at(*s) <= *at)
+        let Some(&(sent_at, sample_t)) =
+            sent.iter().rev().find(|(s, _)| clock.instant_at(*s) <= *at)
         else {
             continue;
         };
-        let since = |t: Seconds| at.saturating_duration_since(clock.instant_at(t)).as_secs_f64();
+        let since = |t: Seconds| {
+            at.saturating_duration_since(clock.instant_at(t))
+                .as_secs_f64()
+        };
         send_to_wire.push(since(sent_at));
         if let Some(t) = sample_t {
             sample_to_wire.push(since(t));

@@ -158,8 +158,8 @@ pub enum Listen {
     /// A bound TCP listener: one client at a time; when it leaves, the next
     /// is accepted.
     Tcp(std::net::TcpListener),
-    /// Any other rust-mavlink connection string (`udpout:`, `tcpout:`,
-    /// `serial:`), opened with `connect_async` and reopened with back-off
+    /// Any other connection string (`udpout:`, `tcpout:`, `serial:`),
+    /// opened by the daemon's own link layer and reopened with back-off
     /// when it fails.
     Connect(String),
 }
@@ -468,7 +468,6 @@ impl Sender {
 enum Source {
     Udp(Option<std::net::UdpSocket>),
     Tcp(tokio::net::TcpListener),
-    Connect(String),
 }
 
 type Connection = mavlink::AsyncConnection<MavMessage>;
@@ -492,7 +491,6 @@ impl Source {
                     .connect_async::<MavMessage>()
                     .await?
             }
-            Self::Connect(address) => mavlink::connect_async::<MavMessage>(address).await?,
         };
         Ok(Some(conn))
     }
@@ -531,7 +529,7 @@ async fn link_task(
                 }
             }
         }
-        Listen::Connect(s) => Source::Connect(s),
+        Listen::Connect(s) => return relay_via_link(s, inbound, outbound).await,
     };
     let mut backoff = Duration::from_millis(250);
     loop {
@@ -598,6 +596,53 @@ async fn link_task(
             Ended::Lost(why) => tracing::info!("MAVLink link lost ({why}); reopening"),
         }
     }
+}
+
+/// The outgoing endpoints (`udpout:`, `tcpout:`, `serial:`) run on the
+/// daemon's own link layer: it reopens a lost serial device or TCP peer
+/// with back-off instead of spinning on EIO as rust-mavlink's connection
+/// does. Its frames are MAVLink 2, as the daemon's are.
+async fn relay_via_link(
+    spec: String,
+    inbound: mpsc::Sender<Frame>,
+    mut outbound: mpsc::Receiver<Frame>,
+) {
+    let spec: crate::link::endpoint::EndpointSpec = match spec.parse() {
+        Ok(s) => s,
+        Err(e) => {
+            tracing::error!("fake autopilot endpoint {spec:?}: {e}");
+            discard(&mut outbound).await;
+            return;
+        }
+    };
+    let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
+    let (mut link, supervisor) = crate::link::endpoint::Link::spawn(
+        vec![spec],
+        crate::link::endpoint::LinkOptions::default(),
+        async move {
+            let _ = stop_rx.await;
+        },
+    );
+    loop {
+        tokio::select! {
+            got = link.recv() => match got {
+                Some(r) => {
+                    if inbound.send((r.header, r.msg)).await.is_err() {
+                        break;
+                    }
+                }
+                None => break,
+            },
+            out = outbound.recv() => match out {
+                Some((h, m)) => {
+                    link.send(&h, &m);
+                }
+                None => break,
+            },
+        }
+    }
+    let _ = stop_tx.send(());
+    let _ = supervisor.await;
 }
 
 /// Drains `rx` until it closes.
