@@ -92,6 +92,10 @@ pub enum Command {
         #[arg(long, value_name = "FILE")]
         config: Option<PathBuf>,
     },
+    /// Ground-station monitor: show every battery heard on a MAVLink
+    /// endpoint (SOC, voltage, current, charge state, faults, kb, age), as a
+    /// live table, text lines, JSON or CSV.
+    Monitor(crate::monitor::MonitorArgs),
 }
 
 /// `socpilot sim` options.
@@ -214,6 +218,7 @@ pub fn run(cli: Cli) -> ExitCode {
         } => probe(config.as_deref(), sim, count, interval_ms),
         Command::Sim(args) => sim(&args),
         Command::Run { config } => run_daemon(config.as_deref()),
+        Command::Monitor(args) => crate::monitor::run(&args),
     }
 }
 

@@ -35,6 +35,7 @@ pub mod control;
 pub mod daemon;
 pub mod hw;
 pub mod link;
+pub mod monitor;
 pub mod pipeline;
 pub mod sample;
 pub mod sim;
