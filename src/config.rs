@@ -25,11 +25,25 @@ pub fn parse_toml<T: DeserializeOwned>(text: &str) -> Result<T, (String, String)
         let key = e.path().to_string();
         let inner = e.into_inner();
         let key = if key == "." { String::new() } else { key };
+        // A missing field's path is its table's: name the field itself.
+        let key = match missing_field(inner.message()) {
+            Some(field) if key.is_empty() => field.to_string(),
+            Some(field) => format!("{key}.{field}"),
+            None => key,
+        };
         (
             key,
             format!("{}{}", inner.message(), position(inner.span())),
         )
     })
+}
+
+/// The field serde reports missing, from its message "missing field `x`".
+fn missing_field(message: &str) -> Option<&str> {
+    message
+        .strip_prefix("missing field `")?
+        .split_once('`')
+        .map(|(field, _)| field)
 }
 
 use std::path::{Path, PathBuf};

@@ -71,6 +71,14 @@ pub enum Observation {
         sent_at: Seconds,
         sample_t: Option<Seconds>,
     },
+    /// A COMMAND_LONG addressed to socpilot from `from`: `Some(result)` as
+    /// acknowledged, `None` when ignored because that system may not
+    /// command socpilot.
+    Command {
+        from: MavHeader,
+        command: MavCmd,
+        result: Option<MavResult>,
+    },
 }
 
 /// Why the daemon could not start or had to stop.
@@ -196,6 +204,55 @@ struct Service {
 }
 
 impl Service {
+    /// The service's state before its first event, talking through `link`.
+    /// `settings` as [`apply_stale_limit`] left them.
+    fn new(
+        settings: Settings,
+        clock: MonotonicClock,
+        link: LinkHandle,
+        observer: Option<mpsc::UnboundedSender<Observation>>,
+        state_file: Option<std::path::PathBuf>,
+    ) -> Self {
+        let c = &settings.config;
+        let system = SystemId(c.mavlink.system_id);
+        let autopilot = Identity::new(system, ComponentId(c.mavlink.autopilot_component));
+        let mut tracker_cfg = TrackerConfig::new(system);
+        tracker_cfg.autopilot = autopilot;
+        tracker_cfg.heartbeat_timeout = Seconds(c.mavlink.heartbeat_timeout_ms as f64 / 1000.0);
+        Service {
+            pipeline: Pipeline::new(&settings),
+            tracker: AutopilotTracker::new(tracker_cfg),
+            link,
+            companion: Identity::new(system, ComponentId::ONBOARD_COMPUTER),
+            battery: Identity::new(system, ComponentId::BATTERY),
+            autopilot,
+            ctx: CommandContext {
+                target: autopilot,
+                hover_param: params::MOT_THST_HOVER,
+                time_boot_ms: 0,
+                attitude: AttitudeHold::ZeroRates,
+            },
+            started: clock.now(),
+            last_charge_state: ChargeState::Unknown,
+            last_faults: Faults::empty(),
+            last_engagement: Engagement::Released(crate::pipeline::ReleaseReason::Starting),
+            hover_param_original: None,
+            double_compensation: None,
+            setpoint_m: None,
+            altitude_target_m: None,
+            observer,
+            last_good_sample: None,
+            samples_since_watchdog: 0,
+            ready_sent: false,
+            resumed: false,
+            state_file,
+            text_ids: StatusTextIds::default(),
+            last_sample_valid: false,
+            clock,
+            settings,
+        }
+    }
+
     fn now(&self) -> Seconds {
         self.clock.now()
     }
@@ -352,6 +409,11 @@ impl Service {
                 command = ?c.command,
                 "command from a system not allowed to command socpilot: ignored"
             );
+            self.observe(Observation::Command {
+                from: *header,
+                command: c.command,
+                result: None,
+            });
             return;
         }
         let result = match c.command {
@@ -372,6 +434,11 @@ impl Service {
             MavCmd::MAV_CMD_DO_CHANGE_ALTITUDE => self.on_change_altitude(c.param1, c.param2),
             _ => MavResult::MAV_RESULT_UNSUPPORTED,
         };
+        self.observe(Observation::Command {
+            from: *header,
+            command: c.command,
+            result: Some(result),
+        });
         let ack = MavMessage::COMMAND_ACK(mavlink::dialects::common::COMMAND_ACK_DATA {
             command: c.command,
             result,
@@ -726,6 +793,11 @@ fn stale_limit_s(settings: &Settings) -> f64 {
     }
 }
 
+/// One staleness limit for the pipeline's gate and the telemetry.
+fn apply_stale_limit(settings: &mut Settings) {
+    settings.config.safety.stale_after_ms = (stale_limit_s(settings) * 1000.0).round() as u64;
+}
+
 /// Wall-clock seconds since 1970, only to judge a saved state's age.
 fn wall_unix_s() -> f64 {
     std::time::SystemTime::now()
@@ -754,8 +826,7 @@ pub async fn run_in(
     runtime: Runtime,
     shutdown: impl Future<Output = ()>,
 ) -> Result<(), DaemonError> {
-    // One staleness limit for the pipeline's gate and the telemetry.
-    settings.config.safety.stale_after_ms = (stale_limit_s(&settings) * 1000.0).round() as u64;
+    apply_stale_limit(&mut settings);
     let c = &settings.config;
     let clock = runtime.clock.unwrap_or_default();
     let specs = c
@@ -792,47 +863,12 @@ pub async fn run_in(
             let _ = stop_rx.await;
         },
     );
-    let system = SystemId(c.mavlink.system_id);
-    let autopilot = Identity::new(system, ComponentId(c.mavlink.autopilot_component));
-    let mut tracker_cfg = TrackerConfig::new(system);
-    tracker_cfg.autopilot = autopilot;
-    tracker_cfg.heartbeat_timeout = Seconds(c.mavlink.heartbeat_timeout_ms as f64 / 1000.0);
-    let mut svc = Service {
-        pipeline: Pipeline::new(&settings),
-        tracker: AutopilotTracker::new(tracker_cfg),
-        link,
-        companion: Identity::new(system, ComponentId::ONBOARD_COMPUTER),
-        battery: Identity::new(system, ComponentId::BATTERY),
-        autopilot,
-        ctx: CommandContext {
-            target: autopilot,
-            hover_param: params::MOT_THST_HOVER,
-            time_boot_ms: 0,
-            attitude: AttitudeHold::ZeroRates,
-        },
-        started: clock.now(),
-        last_charge_state: ChargeState::Unknown,
-        last_faults: Faults::empty(),
-        last_engagement: Engagement::Released(crate::pipeline::ReleaseReason::Starting),
-        hover_param_original: None,
-        double_compensation: None,
-        setpoint_m: None,
-        altitude_target_m: None,
-        observer: runtime.observer,
-        last_good_sample: None,
-        samples_since_watchdog: 0,
-        ready_sent: false,
-        resumed: false,
-        state_file: if runtime.ephemeral {
-            None
-        } else {
-            c.persistence.resolved_state_file()
-        },
-        text_ids: StatusTextIds::default(),
-        last_sample_valid: false,
-        clock,
-        settings: settings.clone(),
+    let state_file = if runtime.ephemeral {
+        None
+    } else {
+        c.persistence.resolved_state_file()
     };
+    let mut svc = Service::new(settings.clone(), clock, link, runtime.observer, state_file);
     // Periods on the service's clock; systemd's watchdog is wall time.
     let mut control = interval(clock.wall(1.0 / c.thrust.rate_hz.max(1.0)));
     let mut battery = interval(clock.wall(1.0 / c.mavlink.battery_status_hz));
@@ -895,4 +931,128 @@ pub async fn run_in(
     let _ = tokio::time::timeout(Duration::from_secs(2), link_task).await;
     drop(feed);
     Ok(())
+}
+
+/// The daemon's handling of incoming MAVLink bytes, without sockets: the
+/// bytes go through an endpoint's own [`FrameReader`] (framing, MAVLink 1
+/// rejection, signing checks, counts), and every accepted frame through the
+/// service's own handlers (tracker, parameters, commands, SYS_STATUS as the
+/// sensor), each followed by a control tick, as the daemon's event loop
+/// interleaves them. The service is the real one, built as [`run_in`]
+/// builds it, on a link with no endpoints, so its replies are encoded and
+/// go nowhere; it keeps no state file. For the fuzz targets and property
+/// tests: a panic here is a panic the daemon would have on the same bytes.
+///
+/// [`FrameReader`]: crate::link::endpoint::FrameReader
+pub struct Harness {
+    runtime: tokio::runtime::Runtime,
+    svc: Service,
+    verifier: Option<mavlink::SigningData>,
+    observations: mpsc::UnboundedReceiver<Observation>,
+}
+
+/// What one [`Harness::feed`] did, counted as an endpoint counts
+/// ([`EndpointStatus`](crate::link::endpoint::EndpointStatus)).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Fed {
+    /// Bytes the frame reader consumed (all of them).
+    pub bytes_read: u64,
+    /// Frames accepted and handed to the service.
+    pub frames_in: u64,
+    pub rejected: crate::link::endpoint::Rejected,
+    /// The COMMAND_LONGs addressed to socpilot and what came of each.
+    pub commands: Vec<Observation>,
+    /// Control ticks in which the thrust override was engaged.
+    pub engaged_ticks: u64,
+}
+
+impl Harness {
+    /// A service on `settings` (as `socpilot run` would start with them),
+    /// verifying signatures as the configured `signing` says.
+    pub fn new(
+        mut settings: Settings,
+        signing: Option<crate::link::endpoint::Signing>,
+    ) -> std::io::Result<Self> {
+        let runtime = tokio::runtime::Builder::new_current_thread().build()?;
+        let _entered = runtime.enter();
+        apply_stale_limit(&mut settings);
+        let verifier = signing
+            .as_ref()
+            .map(|s| mavlink::SigningData::from_config(s.config()));
+        let (link, _supervisor) = Link::spawn(
+            Vec::new(),
+            LinkOptions {
+                signing,
+                ..LinkOptions::default()
+            },
+            std::future::pending(),
+        );
+        let (tx, observations) = mpsc::unbounded_channel();
+        let svc = Service::new(settings, MonotonicClock::new(), link, Some(tx), None);
+        Ok(Self {
+            runtime,
+            svc,
+            verifier,
+            observations,
+        })
+    }
+
+    /// Runs `bytes` through the frame reader and the service, as if they
+    /// had arrived on one endpoint.
+    pub fn feed(&mut self, bytes: &[u8]) -> Fed {
+        use crate::link::endpoint::FrameReader;
+        let mut fed = Fed::default();
+        let Self {
+            runtime,
+            svc,
+            verifier,
+            observations,
+        } = self;
+        let mut frames = FrameReader::new(bytes, verifier.as_ref());
+        // Reading from a slice never waits: every await completes at once.
+        runtime.block_on(async {
+            // A slice ends with UnexpectedEof, the only error it gives.
+            while let Ok(verdict) = frames.next().await {
+                match verdict {
+                    Ok(a) => {
+                        fed.frames_in += 1;
+                        svc.on_message(&a.header, &a.msg);
+                        svc.control_tick();
+                    }
+                    Err(why) => fed.rejected.count(why),
+                }
+            }
+        });
+        fed.bytes_read = frames.bytes_read();
+        fed.rejected.skipped_bytes = frames.skipped_bytes();
+        while let Ok(o) = observations.try_recv() {
+            match o {
+                Observation::Command { .. } => fed.commands.push(o),
+                Observation::Tick { engaged: true, .. } => fed.engaged_ticks += 1,
+                _ => {}
+            }
+        }
+        fed
+    }
+
+    /// Encodes `msg` from `header`'s system and component with the
+    /// service's own encoder (signed when signing is configured): real
+    /// frames for seeds and tests.
+    pub fn encode(
+        &self,
+        header: &MavHeader,
+        msg: &MavMessage,
+    ) -> Result<Vec<u8>, mavlink::error::MessageWriteError> {
+        self.svc.link.sender().encode(header, msg)
+    }
+
+    /// Whether `system` may command socpilot (its own system id or one of
+    /// `mavlink.command_systems`).
+    pub fn may_command(&self, system: u8) -> bool {
+        self.svc.commands_allowed_from(&MavHeader {
+            system_id: system.into(),
+            component_id: 0,
+            sequence: 0,
+        })
+    }
 }

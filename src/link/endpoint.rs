@@ -635,6 +635,17 @@ impl LinkSender {
         taken
     }
 
+    /// The frame [`send`](Self::send) would queue for `msg`, taking the
+    /// next sequence number and signed when signing is configured: the
+    /// daemon's own bytes, for tests and fuzz seeds.
+    pub fn encode(
+        &self,
+        header: &MavHeader,
+        msg: &MavMessage,
+    ) -> Result<Vec<u8>, mavlink::error::MessageWriteError> {
+        self.shared.encode(header, msg).map(|f| f.to_vec())
+    }
+
     /// A snapshot of every endpoint's status, in the order given.
     pub fn status(&self) -> Vec<EndpointStatus> {
         self.shared
@@ -1277,18 +1288,14 @@ async fn session(
         }
         Opened::Stream { read, write, .. } => (read, Tx::Stream(write)),
     };
-    let mut reader = AsyncMavlinkReader::new(Counted {
-        inner: read,
-        bytes: 0,
-    });
+    let mut frames = FrameReader::new(read, ctx.verifier.as_ref());
     let stream = matches!(tx, Tx::Stream(_));
 
     let read_loop = async {
-        let mut frame_bytes: u64 = 0;
         loop {
-            let raw = match reader.read_any_raw_message::<MavMessage>().await {
-                Ok(raw) => raw,
-                Err(MessageReadError::Io(e)) => {
+            let verdict = match frames.next().await {
+                Ok(verdict) => verdict,
+                Err(e) => {
                     if !stream && is_transient_udp(&e) {
                         // An ICMP "port unreachable" for an earlier datagram:
                         // the peer is not listening yet. Not a failure.
@@ -1300,16 +1307,9 @@ async fn session(
                     }
                     return Ended::Lost(e.to_string());
                 }
-                Err(MessageReadError::Parse(e)) => {
-                    ctx.status(|s| s.rejected.undecodable += 1);
-                    tracing::debug!(endpoint = %ctx.spec(), "undecodable MAVLink frame: {e}");
-                    continue;
-                }
             };
-            frame_bytes += raw_len(&raw);
-            let bytes = reader.get_ref().bytes;
-            let skipped = bytes.saturating_sub(frame_bytes);
-            let (accepted, rejected) = match classify(&raw, ctx.verifier.as_ref()) {
+            let skipped = frames.skipped_bytes();
+            let (accepted, rejected) = match verdict {
                 Ok(Accepted {
                     header,
                     msg,
@@ -1349,10 +1349,7 @@ async fn session(
                         s.frames_in += 1;
                         s.last_frame_in = Some(Instant::now());
                     }
-                    Some(Rejection::MavLink1) => s.rejected.mavlink1 += 1,
-                    Some(Rejection::Unsigned) => s.rejected.unsigned += 1,
-                    Some(Rejection::BadSignature) => s.rejected.bad_signature += 1,
-                    Some(Rejection::Undecodable) => s.rejected.undecodable += 1,
+                    Some(why) => s.rejected.count(why),
                 }
                 if let Some(p) = new_peer {
                     s.peer = Some(p);
@@ -1468,16 +1465,91 @@ fn raw_len(raw: &MAVLinkMessageRaw) -> u64 {
     }
 }
 
-/// A CRC-valid frame that passed the version and signing checks.
-struct Accepted {
-    header: MavHeader,
-    msg: MavMessage,
-    signed: bool,
+/// The receiving half of every endpoint, without its transport: cuts
+/// frames out of a byte stream with rust-mavlink's reader and judges each
+/// as described under "What counts as what" in the module docs. Public so
+/// the fuzz targets and property tests run arbitrary bytes through exactly
+/// the code an endpoint runs them through.
+pub struct FrameReader<'a, R> {
+    reader: AsyncMavlinkReader<Counted<R>>,
+    /// The endpoint's verifier: it outlives a session, so a frame replayed
+    /// after a reconnection is still recognised.
+    verifier: Option<&'a SigningData>,
+    frame_bytes: u64,
 }
 
-/// Why a CRC-valid frame was not passed on.
+impl<'a, R: AsyncRead + Unpin> FrameReader<'a, R> {
+    /// Reads from `read`, checking signatures with `verifier` (`None`: no
+    /// signing configured).
+    pub fn new(read: R, verifier: Option<&'a SigningData>) -> Self {
+        Self {
+            reader: AsyncMavlinkReader::new(Counted {
+                inner: read,
+                bytes: 0,
+            }),
+            verifier,
+            frame_bytes: 0,
+        }
+    }
+
+    /// Reads up to the next CRC-valid frame and returns it if accepted, or
+    /// why not. I/O errors are the transport's (the end of a stream is
+    /// [`io::ErrorKind::UnexpectedEof`]); reading may go on after one.
+    pub async fn next(&mut self) -> io::Result<Result<Accepted, Rejection>> {
+        match self.reader.read_any_raw_message::<MavMessage>().await {
+            Ok(raw) => {
+                self.frame_bytes += raw_len(&raw);
+                Ok(classify(&raw, self.verifier))
+            }
+            Err(MessageReadError::Io(e)) => Err(e),
+            Err(MessageReadError::Parse(e)) => {
+                tracing::debug!("undecodable MAVLink frame: {e}");
+                Ok(Err(Rejection::Undecodable))
+            }
+        }
+    }
+
+    /// Bytes read so far that were not part of a frame
+    /// ([`Rejected::skipped_bytes`]).
+    pub fn skipped_bytes(&self) -> u64 {
+        self.bytes_read().saturating_sub(self.frame_bytes)
+    }
+
+    /// Bytes read from the transport so far.
+    pub fn bytes_read(&self) -> u64 {
+        self.reader.get_ref().bytes
+    }
+}
+
+impl Rejected {
+    /// Counts one rejected frame.
+    pub fn count(&mut self, why: Rejection) {
+        match why {
+            Rejection::MavLink1 => self.mavlink1 += 1,
+            Rejection::Unsigned => self.unsigned += 1,
+            Rejection::BadSignature => self.bad_signature += 1,
+            Rejection::Undecodable => self.undecodable += 1,
+        }
+    }
+
+    /// Frames rejected, for whatever reason.
+    pub fn frames(&self) -> u64 {
+        self.mavlink1 + self.unsigned + self.bad_signature + self.undecodable
+    }
+}
+
+/// A CRC-valid frame that passed the version and signing checks.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Accepted {
+    pub header: MavHeader,
+    pub msg: MavMessage,
+    /// Whether its signature was verified (see [`Received::signed`]).
+    pub signed: bool,
+}
+
+/// Why a CRC-valid frame was not passed on; counted in [`Rejected`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Rejection {
+pub enum Rejection {
     MavLink1,
     Unsigned,
     BadSignature,
