@@ -723,12 +723,14 @@ fn missing_profile_field_is_named_as_the_key() {
     let file = tmp.path().join("pack.toml");
     let shipped = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/batteries/zippy-5000-4s.toml");
     let mut doc = shipped_doc(&shipped);
-    doc.as_table_mut().unwrap().remove("capacity_mah");
-    doc["thresholds"].as_table_mut().unwrap().remove("low_pct");
+    let capacity = doc.as_table_mut().unwrap().remove("capacity_mah").unwrap();
     std::fs::write(&file, toml::to_string(&doc).unwrap()).unwrap();
     let e = socpilot::config::load_profile_file(&file).unwrap_err();
     assert_eq!(e.key(), Some("capacity_mah"), "{e}");
-    doc["capacity_mah"] = toml::Value::Float(5000.0);
+    doc.as_table_mut()
+        .unwrap()
+        .insert("capacity_mah".into(), capacity);
+    doc["thresholds"].as_table_mut().unwrap().remove("low_pct");
     std::fs::write(&file, toml::to_string(&doc).unwrap()).unwrap();
     let e = socpilot::config::load_profile_file(&file).unwrap_err();
     assert_eq!(e.key(), Some("thresholds.low_pct"), "{e}");
