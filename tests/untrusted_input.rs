@@ -8,6 +8,7 @@
 //! the seed corpora under fuzz/corpus/ from the same generators.
 
 use std::path::{Path, PathBuf};
+use std::time::Duration;
 
 use mavlink::MavHeader;
 use mavlink::dialects::common::{
@@ -373,6 +374,100 @@ fn only_configured_systems_command() {
         results,
         [(42, None), (255, Some(MavResult::MAV_RESULT_ACCEPTED))]
     );
+}
+
+/// The harness counts what a real endpoint counts: the same damaged stream
+/// sent to a `tcpin` endpoint on loopback and fed to the harness gives the
+/// same frames in, the same rejections and the same skipped bytes.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn harness_counts_as_a_tcp_endpoint_does() {
+    use proptest::strategy::ValueTree;
+    use proptest::test_runner::{Config as RunnerConfig, RngAlgorithm, TestRng, TestRunner};
+    use socpilot::link::endpoint::{EndpointId, EndpointSpec, Link, LinkOptions};
+    use tokio::io::AsyncWriteExt;
+
+    let lenient = signing(false);
+    let mut runner = TestRunner::new_with_rng(
+        RunnerConfig::default(),
+        TestRng::from_seed(RngAlgorithm::ChaCha, &[3; 32]),
+    );
+    let msgs = prop::collection::vec((header(), message(), noise()), 40)
+        .new_tree(&mut runner)
+        .unwrap()
+        .current();
+    let stream = tokio::task::spawn_blocking(move || {
+        let signer = Harness::new(shipped(), Some(signing(false))).unwrap();
+        let stranger = Harness::new(
+            shipped(),
+            Some(Signing {
+                key: [1; 32],
+                ..signing(false)
+            }),
+        )
+        .unwrap();
+        let plain = Harness::new(shipped(), None).unwrap();
+        let mut bytes = Vec::new();
+        for (i, (hd, m, junk)) in msgs.iter().enumerate() {
+            bytes.extend_from_slice(junk);
+            match i % 5 {
+                0 => bytes.extend(plain.encode(hd, m).unwrap()),
+                1 => bytes.extend(stranger.encode(hd, m).unwrap()),
+                2 => {
+                    mavlink::write_v1_msg(&mut bytes, *hd, m).unwrap();
+                }
+                _ => bytes.extend(signer.encode(hd, m).unwrap()),
+            }
+        }
+        // End on a frame, so the endpoint has counted every byte.
+        let (hd, m, _) = &msgs[3];
+        bytes.extend(signer.encode(hd, m).unwrap());
+        bytes
+    })
+    .await
+    .unwrap();
+
+    let bytes = stream.clone();
+    let fed = tokio::task::spawn_blocking(move || {
+        Harness::new(shipped(), Some(signing(false)))
+            .unwrap()
+            .feed(&bytes)
+    })
+    .await
+    .unwrap();
+    assert!(fed.frames_in > 0 && fed.rejected.mavlink1 > 0 && fed.rejected.bad_signature > 0);
+
+    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+    let (mut link, task) = Link::spawn(
+        vec![EndpointSpec::parse("tcpin:127.0.0.1:0").unwrap()],
+        LinkOptions {
+            signing: Some(lenient),
+            ..LinkOptions::default()
+        },
+        async {
+            let _ = stopped.await;
+        },
+    );
+    let addr = link.local_addr(EndpointId(0)).unwrap();
+    let mut peer = tokio::net::TcpStream::connect(addr).await.unwrap();
+    peer.write_all(&stream).await.unwrap();
+    let sender = link.sender();
+    let drain = async { while link.recv().await.is_some() {} };
+    let frames = fed.frames_in + fed.rejected.frames();
+    let status = tokio::select! {
+        s = tokio::time::timeout(
+            Duration::from_secs(10),
+            sender.wait_status(EndpointId(0), |s| {
+                s.frames_in + s.rejected.frames() >= frames
+            }),
+        ) => s.expect("the endpoint read the stream").unwrap(),
+        () = drain => unreachable!("the link stopped"),
+    };
+    assert_eq!(status.frames_in, fed.frames_in);
+    assert_eq!(status.rejected, fed.rejected);
+    assert_eq!(fed.bytes_read, stream.len() as u64);
+    let _ = stop.send(());
+    drop(peer);
+    let _ = tokio::time::timeout(Duration::from_secs(2), task).await;
 }
 
 // ---------------------------------------------------------------------------
