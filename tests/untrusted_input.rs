@@ -701,13 +701,18 @@ fn write_fuzz_seeds() {
             0 => None,
             s => Some(signing(s != 1)),
         };
-        let h = Harness::new(shipped(), sign).unwrap();
+        let h = Harness::new(shipped(), sign.clone()).unwrap();
         for j in 0..4 {
             let msgs = frames.new_tree(&mut runner).unwrap().current();
             let mut bytes = vec![select];
             for (hd, m) in &msgs {
                 bytes.extend(h.encode(hd, m).unwrap());
             }
+            // Seeds the daemon accepts whole (while their signatures are fresh).
+            let fed = Harness::new(shipped(), sign.clone())
+                .unwrap()
+                .feed(&bytes[1..]);
+            assert_eq!(fed.frames_in, msgs.len() as u64);
             write("mavlink", &format!("stream-{i}-{j}"), &bytes);
         }
     }
@@ -768,6 +773,8 @@ fn write_fuzz_seeds() {
     }
     hb.base_mode = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED;
     flight.extend(h.encode(&ap, &MavMessage::HEARTBEAT(hb)).unwrap());
+    let fed = Harness::new(shipped(), None).unwrap().feed(&flight[1..]);
+    assert_eq!((fed.frames_in, fed.rejected.skipped_bytes), (82, 0));
     write("mavlink", "flight-setpoint", &flight);
     let mut v1 = vec![0u8];
     mavlink::write_v1_msg(
