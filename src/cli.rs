@@ -217,6 +217,26 @@ pub enum BenchWhich {
         #[arg(long)]
         json: bool,
     },
+    /// The soak: the service flying the real-time SITL for hours of
+    /// simulated time with I2C faults injected at random; per fault class
+    /// the stop and recovery times, SOC continuity, memory and descriptors.
+    Soak {
+        /// Simulated minutes to fly.
+        #[arg(long, default_value_t = 120.0)]
+        sim_min: f64,
+        /// Simulated seconds per wall second.
+        #[arg(long, default_value_t = crate::sim::realtime::DEFAULT_SPEEDUP)]
+        speedup: f64,
+        /// Seed of the world and of the fault plan.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Mean simulated seconds between faults.
+        #[arg(long, default_value_t = 60.0)]
+        mean_gap_s: f64,
+        /// Print JSON (every fault's record) instead of the table.
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 /// Runs the parsed command line.
@@ -240,6 +260,13 @@ pub fn run(cli: Cli) -> ExitCode {
                 battery_hz,
                 json,
             } => bench_latency(duration_s, rate_hz, battery_hz, json),
+            BenchWhich::Soak {
+                sim_min,
+                speedup,
+                seed,
+                mean_gap_s,
+                json,
+            } => bench_soak(sim_min, speedup, seed, mean_gap_s, json),
         },
         Command::Probe {
             config,
@@ -470,6 +497,36 @@ fn bench_latency(duration_s: f64, rate_hz: f64, battery_hz: f64, json: bool) -> 
         }
         Err(e) => {
             eprintln!("socpilot: bench latency: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn bench_soak(sim_min: f64, speedup: f64, seed: u64, mean_gap_s: f64, json: bool) -> ExitCode {
+    use crate::sim::realtime::RealtimeError;
+    use crate::sim::soak::{SoakOptions, format_report, run};
+    let opts = match SoakOptions::hover(sim_min, speedup, seed, mean_gap_s) {
+        Ok(o) => o,
+        Err(e) => {
+            eprintln!("socpilot: bench soak: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    match run(&opts) {
+        Ok((r, _)) if json => match serde_json::to_string_pretty(&r) {
+            Ok(s) => emit(&(s + "\n")),
+            Err(e) => {
+                eprintln!("socpilot: {e}");
+                ExitCode::FAILURE
+            }
+        },
+        Ok((r, _)) => emit(&format_report(&r)),
+        Err(e @ (RealtimeError::Speedup(_) | RealtimeError::Invalid(_))) => {
+            eprintln!("socpilot: bench soak: {e}");
+            ExitCode::from(2)
+        }
+        Err(e) => {
+            eprintln!("socpilot: bench soak: {e}");
             ExitCode::FAILURE
         }
     }

@@ -58,12 +58,17 @@ pub struct Runtime {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Observation {
     /// A control tick: the estimate, the gain and whether the override is
-    /// engaged, at service time `t`.
+    /// engaged, at service time `t`, with what the gates saw of the data:
+    /// the newest usable sample's time and whether the data were fresh and
+    /// valid (so a fault campaign can time the stop from the moment the
+    /// data went bad).
     Tick {
         t: Seconds,
         estimate: Estimate,
         kb: f64,
         engaged: bool,
+        last_good_sample: Option<Seconds>,
+        data_fresh: bool,
     },
     /// A BATTERY_STATUS handed to the link at `sent_at`, made from the
     /// newest usable sample, taken at `sample_t`.
@@ -582,6 +587,8 @@ impl Service {
             estimate: out.estimate,
             kb: out.kb,
             engaged: matches!(out.engagement, Engagement::Engaged),
+            last_good_sample: self.last_good_sample,
+            data_fresh: self.data_health() == DataHealth::Fresh,
         });
         // Charge-state and fault transitions.
         let e = out.estimate;

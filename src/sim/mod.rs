@@ -15,6 +15,7 @@ pub mod report;
 pub mod scenario;
 pub mod script;
 pub mod sensors;
+pub mod soak;
 pub mod trace;
 pub mod vehicle;
 pub mod world;

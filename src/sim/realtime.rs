@@ -31,6 +31,7 @@ use crate::sim::autopilot::{AutopilotCore, AutopilotSensors};
 use crate::sim::endpoint::{Endpoint, EndpointConfig, Listen, Plant};
 use crate::sim::scenario::{Prepared, RunOptions, RunResult, ScenarioError, SimMode, check_mode};
 use crate::sim::script::{Reported, Script};
+use crate::sim::soak::{Campaign, GcsEvent};
 use crate::sim::world::{World, WorldState};
 use crate::units::Seconds;
 
@@ -56,6 +57,8 @@ pub enum RealtimeError {
     Autopilot(String),
     #[error("the service failed: {0}")]
     Service(String),
+    #[error("{0}")]
+    Invalid(String),
 }
 
 /// Whether the host kept up, so the figures mean what they say.
@@ -135,6 +138,9 @@ struct ScriptedWorld {
     /// Where the scenario's altitude targets go (set-point mode only: the
     /// other modes leave the altitude to the autopilot).
     setpoints: Option<mpsc::UnboundedSender<f64>>,
+    /// A fault campaign on the chip, with what the ground station saw.
+    campaign: Option<Campaign>,
+    gcs_events: Option<mpsc::UnboundedReceiver<(f64, GcsEvent)>>,
 }
 
 impl ScriptedWorld {
@@ -142,10 +148,12 @@ impl ScriptedWorld {
         while let Ok(o) = self.observations.try_recv() {
             match o {
                 Observation::Tick {
+                    t,
                     estimate,
                     kb,
                     engaged,
-                    ..
+                    last_good_sample,
+                    data_fresh,
                 } => {
                     self.ticks += 1;
                     self.reported = Reported {
@@ -156,6 +164,15 @@ impl ScriptedWorld {
                         },
                         kb,
                     };
+                    if let Some(c) = &mut self.campaign {
+                        c.on_tick(
+                            t.0,
+                            engaged,
+                            data_fresh,
+                            last_good_sample.map(|g| g.0),
+                            self.reported.soc_pct - self.state.soc_pct,
+                        );
+                    }
                     if self.engaged && !engaged {
                         self.releases += 1;
                     }
@@ -166,6 +183,11 @@ impl ScriptedWorld {
                         self.max_sample_age_s = self.max_sample_age_s.max(sent_at.0 - t.0);
                     }
                 }
+            }
+        }
+        if let (Some(c), Some(rx)) = (&mut self.campaign, &mut self.gcs_events) {
+            while let Ok((t, e)) = rx.try_recv() {
+                c.on_gcs(t, &e);
             }
         }
     }
@@ -183,6 +205,9 @@ impl Plant for ScriptedWorld {
     }
 
     fn drive(&mut self, now: Seconds, core: &mut AutopilotCore) {
+        if let Some(c) = &mut self.campaign {
+            c.drive(now.0, self.world.chip());
+        }
         if let Some(sp) = self.script.events(now.0, &self.state, core)
             && let Some(tx) = &self.setpoints
         {
@@ -214,8 +239,15 @@ struct GcsCounts {
 async fn ground_station(
     socket: UdpSocket,
     mut setpoints: mpsc::UnboundedReceiver<f64>,
+    events: Option<(MonotonicClock, mpsc::UnboundedSender<(f64, GcsEvent)>)>,
     mut stop: oneshot::Receiver<()>,
 ) -> GcsCounts {
+    use crate::hw::clock::Clock;
+    let tell = |e: GcsEvent| {
+        if let Some((clock, tx)) = &events {
+            let _ = tx.send((clock.now().0, e));
+        }
+    };
     let mut counts = GcsCounts::default();
     let mut peer = None;
     let mut pending: Vec<f64> = Vec::new();
@@ -230,8 +262,19 @@ async fn ground_station(
                 let mut reader = mavlink::MavlinkReader::new(&buf[..n]);
                 while let Ok((h, m)) = reader.read_any_message::<MavMessage>() {
                     match m {
-                        MavMessage::BATTERY_STATUS(_) if h.component_id == ComponentId::BATTERY.get() => {
+                        MavMessage::BATTERY_STATUS(b) if h.component_id == ComponentId::BATTERY.get() => {
                             counts.battery_status += 1;
+                            tell(GcsEvent::BatteryStatus {
+                                ok: b.charge_state
+                                    == mavlink::dialects::common::MavBatteryChargeState::MAV_BATTERY_CHARGE_STATE_OK
+                                    && b.fault_bitmask.is_empty(),
+                            });
+                        }
+                        MavMessage::STATUSTEXT(t) => {
+                            let text = String::from_utf8_lossy(&t.text.to_vec())
+                                .trim_end_matches('\0')
+                                .to_string();
+                            tell(GcsEvent::StatusText(text));
                         }
                         MavMessage::COMMAND_ACK(a)
                             if a.command == MavCmd::MAV_CMD_DO_CHANGE_ALTITUDE
@@ -290,10 +333,35 @@ pub fn run(opts: &RunOptions, speedup: f64) -> Result<RealtimeResult, RealtimeEr
         .worker_threads(2)
         .enable_all()
         .build()?;
-    runtime.block_on(run_async(opts, speedup))
+    runtime
+        .block_on(run_async(opts, speedup, None))
+        .map(|(r, _)| r)
 }
 
-async fn run_async(opts: &RunOptions, speedup: f64) -> Result<RealtimeResult, RealtimeError> {
+/// As [`run`], with `campaign` injecting its faults into the simulated
+/// chip; returns the campaign with its records.
+pub(crate) fn run_campaign(
+    opts: &RunOptions,
+    speedup: f64,
+    campaign: Campaign,
+) -> Result<(RealtimeResult, Campaign), RealtimeError> {
+    check_mode(opts)?;
+    if !(speedup.is_finite() && (1.0..=200.0).contains(&speedup)) {
+        return Err(RealtimeError::Speedup(speedup));
+    }
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()?;
+    let (r, c) = runtime.block_on(run_async(opts, speedup, Some(campaign)))?;
+    Ok((r, c.expect("a campaign was given")))
+}
+
+async fn run_async(
+    opts: &RunOptions,
+    speedup: f64,
+    campaign: Option<Campaign>,
+) -> Result<(RealtimeResult, Option<Campaign>), RealtimeError> {
     let prepared = Prepared::new(opts);
     let mut settings = prepared.settings;
     let profile = settings.profile.clone();
@@ -316,6 +384,8 @@ async fn run_async(opts: &RunOptions, speedup: f64) -> Result<RealtimeResult, Re
 
     let (obs_tx, obs_rx) = mpsc::unbounded_channel();
     let (sp_tx, sp_rx) = mpsc::unbounded_channel();
+    let (gcs_tx, gcs_rx) = mpsc::unbounded_channel();
+    let with_campaign = campaign.is_some();
     let mut core = AutopilotCore::new(prepared.autopilot);
     let mut script = prepared.script;
     script.start(&mut core);
@@ -330,6 +400,8 @@ async fn run_async(opts: &RunOptions, speedup: f64) -> Result<RealtimeResult, Re
         ticks: 0,
         max_sample_age_s: 0.0,
         setpoints: (opts.mode == SimMode::Setpoint).then_some(sp_tx),
+        campaign,
+        gcs_events: with_campaign.then_some(gcs_rx),
     };
     // One origin for the world's time and the service's clock.
     let origin = Instant::now() + Duration::from_millis(20);
@@ -359,7 +431,12 @@ async fn run_async(opts: &RunOptions, speedup: f64) -> Result<RealtimeResult, Re
         },
     ));
     let (stop_gcs, gcs_stop) = oneshot::channel::<()>();
-    let gcs = tokio::spawn(ground_station(gcs_socket, sp_rx, gcs_stop));
+    let gcs = tokio::spawn(ground_station(
+        gcs_socket,
+        sp_rx,
+        with_campaign.then(|| (MonotonicClock::scaled(origin, speedup), gcs_tx)),
+        gcs_stop,
+    ));
 
     let wall = Instant::now();
     // The endpoint stops by itself when the script is done; a service
@@ -415,5 +492,5 @@ async fn run_async(opts: &RunOptions, speedup: f64) -> Result<RealtimeResult, Re
     let mut run = plant.script.finish();
     run.report.wall_s = wall_s;
     run.report.realtime = Some(honesty.clone());
-    Ok(RealtimeResult { run, honesty })
+    Ok((RealtimeResult { run, honesty }, plant.campaign))
 }
