@@ -268,6 +268,7 @@ impl Service {
             profile: &self.settings.profile,
             now_wall_unix_s: wall_unix_s(),
             boot_id: boot_id.as_deref(),
+            now_boottime_s: state::read_boottime_s(),
             rested_voltage: rested,
         };
         match state::decide_resume(&saved, &ctx, &p.resume_policy()) {
@@ -292,7 +293,8 @@ impl Service {
             self.pipeline.estimator(),
             wall_unix_s(),
             state::read_boot_id(),
-        );
+        )
+        .with_boottime(state::read_boottime_s());
         if let Err(e) = state::save_atomic(path, &s) {
             tracing::warn!(error = %e, "cannot save the estimator state");
         }

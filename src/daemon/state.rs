@@ -101,6 +101,11 @@ pub struct PersistedState {
     /// within one boot the wall clock measures the age; across boots, on a
     /// board that restores its clock from a file, it may not.
     pub boot_id: Option<String>,
+    /// CLOCK_BOOTTIME at the save, seconds: within one boot it measures the
+    /// age whatever the wall clock does (an NTP step, a board without a
+    /// real-time clock setting its time late). Absent in older files.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub saved_boottime_s: Option<f64>,
     pub estimator: EstimatorSnapshot,
 }
 
@@ -119,8 +124,15 @@ impl PersistedState {
             profile_fingerprint: profile_fingerprint(profile),
             saved_wall_unix_s: now_wall_unix_s,
             boot_id,
+            saved_boottime_s: None,
             estimator: estimator.snapshot(),
         }
+    }
+
+    /// The same, stamped with the boot clock ([`read_boottime_s`]).
+    pub fn with_boottime(mut self, boottime_s: Option<f64>) -> Self {
+        self.saved_boottime_s = boottime_s.filter(|t| t.is_finite() && *t >= 0.0);
+        self
     }
 
     /// How the saved profile differs from `profile`, if it does.
@@ -476,6 +488,18 @@ fn remove_stale_temporaries(dir: &Path, prefix: &str) {
 }
 
 /// The kernel's id of this boot, if the platform has one.
+/// Seconds since boot on CLOCK_BOOTTIME: monotonic across process restarts
+/// within one boot, counting suspend, never stepped by NTP or `date`.
+pub fn read_boottime_s() -> Option<f64> {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: clock_gettime writes one timespec into the given pointer.
+    let rc = unsafe { libc::clock_gettime(libc::CLOCK_BOOTTIME, &mut ts) };
+    (rc == 0).then(|| ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9)
+}
+
 pub fn read_boot_id() -> Option<String> {
     let id = std::fs::read_to_string("/proc/sys/kernel/random/boot_id").ok()?;
     let id = id.trim();
@@ -521,6 +545,8 @@ pub struct ResumeContext<'a> {
     pub now_wall_unix_s: f64,
     /// This boot's id ([`read_boot_id`]).
     pub boot_id: Option<&'a str>,
+    /// The boot clock now ([`read_boottime_s`]).
+    pub now_boottime_s: Option<f64>,
     /// The pack voltage after the current has stayed below the rest
     /// threshold for the estimator's rest time; `None` when the pack is
     /// under load (or not yet rested).
@@ -590,8 +616,9 @@ pub enum ResumeDecision {
 ///
 /// - A changed profile, a snapshot that never started or does not
 ///   validate: reinitialise.
-/// - Age from the wall clock ([`StateAge`]): within the same boot it is
-///   trusted; across a reboot it is only a lower bound (or unknown when the
+/// - Age ([`StateAge`]): within the same boot from the boot clock when
+///   both ends have it (immune to wall-clock steps), else from the wall
+///   clock, trusted; across a reboot it is only a lower bound (or unknown when the
 ///   clock reads before 2024, never set); a clock that reads before the save
 ///   makes it unknown. An age (or lower bound) beyond `max_age_s`:
 ///   reinitialise.
@@ -657,6 +684,16 @@ fn at_most(x: f64, limit: f64) -> bool {
 }
 
 fn state_age(saved: &PersistedState, ctx: &ResumeContext<'_>) -> StateAge {
+    let same_boot = matches!((saved.boot_id.as_deref(), ctx.boot_id), (Some(a), Some(b)) if a == b);
+    // Within one boot the boot clock is the age, whatever the wall clock
+    // did meanwhile.
+    if same_boot
+        && let (Some(then), Some(now)) = (saved.saved_boottime_s, ctx.now_boottime_s)
+        && (now - then).is_finite()
+        && now >= then
+    {
+        return StateAge::Known(now - then);
+    }
     let now = ctx.now_wall_unix_s;
     let raw = now - saved.saved_wall_unix_s;
     if !raw.is_finite() {
@@ -669,7 +706,6 @@ fn state_age(saved: &PersistedState, ctx: &ResumeContext<'_>) -> StateAge {
         );
     }
     let raw = raw.max(0.0);
-    let same_boot = matches!((saved.boot_id.as_deref(), ctx.boot_id), (Some(a), Some(b)) if a == b);
     if same_boot {
         StateAge::Known(raw)
     } else if now < PLAUSIBLE_WALL_CLOCK_UNIX_S {
@@ -708,9 +744,62 @@ mod tests {
         est
     }
 
+    /// A used estimator's state (built once: the property tests take many).
     fn state() -> PersistedState {
+        static STATE: std::sync::OnceLock<PersistedState> = std::sync::OnceLock::new();
+        STATE
+            .get_or_init(|| {
+                let p = zippy();
+                PersistedState::new(&p, &used_estimator(&p, 15.8), NOW, Some(BOOT.into()))
+            })
+            .clone()
+    }
+
+    #[test]
+    fn within_a_boot_the_boot_clock_measures_the_age_whatever_the_wall_clock_does() {
         let p = zippy();
-        PersistedState::new(&p, &used_estimator(&p, 15.8), NOW, Some(BOOT.into()))
+        let policy = ResumePolicy::default();
+        // Saved 100 s after boot; resumed 30 s later on the boot clock,
+        // under load (no rested voltage to vouch for it).
+        let saved = state().with_boottime(Some(100.0));
+        for wall_jump in [0.0, 86_400.0, -86_400.0, -NOW] {
+            let ctx = ResumeContext {
+                now_boottime_s: Some(130.0),
+                ..ctx(&p, NOW + 30.0 + wall_jump, Some(BOOT), None)
+            };
+            assert_eq!(
+                decide_resume(&saved, &ctx, &policy),
+                ResumeDecision::Resume {
+                    age: StateAge::Known(30.0)
+                },
+                "wall clock stepped by {wall_jump} s"
+            );
+        }
+        // An old file without the boot clock: the wall clock decides, and a
+        // clock set back leaves the age unknown, so the state is not
+        // trusted without a rested voltage.
+        let old = state();
+        let back = ResumeContext {
+            now_boottime_s: Some(130.0),
+            ..ctx(&p, NOW - 86_400.0, Some(BOOT), None)
+        };
+        assert!(matches!(
+            decide_resume(&old, &back, &policy),
+            ResumeDecision::Reinitialise(ReinitReason::Unconfirmed { .. })
+        ));
+        // Another boot: the boot clock says nothing.
+        let other = ResumeContext {
+            now_boottime_s: Some(130.0),
+            ..ctx(&p, NOW + 30.0, Some("another-boot"), None)
+        };
+        assert!(matches!(
+            decide_resume(&saved, &other, &policy),
+            ResumeDecision::Reinitialise(ReinitReason::Unconfirmed { .. })
+        ));
+        // The stamp survives the file format.
+        let back_again = decode(Path::new("state.json"), &encode(&saved).unwrap()).unwrap();
+        assert_eq!(back_again.saved_boottime_s, Some(100.0));
+        assert!(read_boottime_s().is_some_and(|t| t > 0.0));
     }
 
     fn file_bytes(state: &PersistedState) -> Vec<u8> {
@@ -835,15 +924,18 @@ mod tests {
 
     #[test]
     fn every_flipped_byte_is_corrupt() {
+        // Decoded in memory (what `load` does after reading the file; the
+        // truncation test goes through real files): thousands of cases.
         let bytes = file_bytes(&state());
-        let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join("state.json");
+        let path = Path::new("state.json");
         for i in 0..bytes.len() {
             for mask in [0x01u8, 0x80, 0xFF] {
                 let mut b = bytes.clone();
                 b[i] ^= mask;
-                std::fs::write(&path, &b).unwrap();
-                corrupt_reason(&path);
+                match decode(path, &b) {
+                    Err(StateError::Corrupt { .. }) => {}
+                    other => panic!("byte {i} ^ {mask:#x}: expected Corrupt, got {other:?}"),
+                }
             }
         }
     }
@@ -1025,6 +1117,7 @@ mod tests {
             profile,
             now_wall_unix_s: now,
             boot_id: boot,
+            now_boottime_s: None,
             rested_voltage: v.map(Volts),
         }
     }
