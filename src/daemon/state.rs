@@ -497,7 +497,7 @@ pub fn read_boottime_s() -> Option<f64> {
     };
     // SAFETY: clock_gettime writes one timespec into the given pointer.
     let rc = unsafe { libc::clock_gettime(libc::CLOCK_BOOTTIME, &mut ts) };
-    (rc == 0).then(|| ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9)
+    (rc == 0).then_some(ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9)
 }
 
 pub fn read_boot_id() -> Option<String> {
