@@ -144,6 +144,7 @@ fn wall_clock_steps_change_nothing_the_estimator_computes() {
         std::thread::sleep(Duration::from_millis(20));
     }
     terminate(&mut a);
+    let _ = b.wait(); // terminated at the restart
     a_reports.extend(rx_a.try_iter());
     let b_reports: Vec<_> = rx_b.try_iter().collect();
     let restart = restarted_at.unwrap();
