@@ -712,6 +712,13 @@ impl Service {
 /// Altitude targets a ground station may set, metres relative to home.
 const ALTITUDE_TARGET_RANGE_M: std::ops::RangeInclusive<f64> = -500.0..=5000.0;
 
+/// Longest wait between attempts to reopen a lost endpoint. A returning
+/// autopilot must get the override back within 2 s (issue 7): a reopen at
+/// most 0.5 s after the device or peer is back, plus its next 1 Hz
+/// heartbeat, fits; the link's default 5 s does not. A failed open of a
+/// missing serial device or a refused TCP connect costs next to nothing.
+const LINK_RECONNECT_MAX: Duration = Duration::from_millis(500);
+
 /// Period of the autopilot's SYS_STATUS when it is the sensor.
 const MAVLINK_SAMPLE_PERIOD_MS: u64 = 50;
 
@@ -786,6 +793,7 @@ pub async fn run_in(
         specs,
         LinkOptions {
             signing,
+            reconnect_max: LINK_RECONNECT_MAX,
             ..LinkOptions::default()
         },
         async move {

@@ -131,6 +131,14 @@ pub enum TrackerEvent {
 /// (ALTITUDE.time_usec may be either): about 31 years of uptime.
 const BOOT_USEC_LIMIT: u64 = 1_000_000_000_000_000;
 
+/// At most this many parameters are remembered. An ArduCopter or PX4 has
+/// ~1000–1500, so a whole parameter download (a ground station's, relayed
+/// to every link) fits; a sender that invents names (anyone can claim the
+/// autopilot's ids on an unsigned link) cannot grow the table without
+/// bound. Values of parameters already known are still updated, and every
+/// PARAM_VALUE is still reported as an event.
+pub const MAX_PARAMS: usize = 2048;
+
 /// Tracks one autopilot.
 #[derive(Debug, Clone)]
 pub struct AutopilotTracker {
@@ -281,14 +289,16 @@ impl AutopilotTracker {
             }
             MavMessage::PARAM_VALUE(v) => match ParamId::from_wire(&v.param_id) {
                 Some(id) if v.param_value.is_finite() => {
-                    self.params.insert(
-                        id,
-                        ParamReading {
-                            value: v.param_value,
-                            param_type: v.param_type,
-                            at: now,
-                        },
-                    );
+                    let reading = ParamReading {
+                        value: v.param_value,
+                        param_type: v.param_type,
+                        at: now,
+                    };
+                    if self.params.len() < MAX_PARAMS || self.params.contains_key(&id) {
+                        self.params.insert(id, reading);
+                    } else {
+                        tracing::debug!(%id, "parameter table full: not remembered");
+                    }
                     self.param_count = Some(v.param_count);
                     events.push(TrackerEvent::Param {
                         id,
@@ -699,6 +709,26 @@ mod tests {
         assert!(feed(&mut t, 4.0, AP, param_value("BAD NAME", 1.0)).is_empty());
         assert!(feed(&mut t, 4.0, AP, param_value("MOT_BAT_VOLT_MAX", f32::NAN)).is_empty());
         assert_eq!(t.param(&params::MOT_BAT_VOLT_MAX).unwrap().value, 0.0);
+    }
+
+    #[test]
+    fn the_parameter_table_is_bounded() {
+        let mut t = tracker();
+        feed(&mut t, 0.0, AP, param_value("MOT_BAT_VOLT_MAX", 0.0));
+        // A flood of invented names from the autopilot's ids.
+        for i in 0..3 * MAX_PARAMS {
+            let ev = feed(&mut t, 1.0, AP, param_value(&format!("X{i}"), 1.0));
+            assert_eq!(ev.len(), 1, "still reported");
+        }
+        assert_eq!(t.params.len(), MAX_PARAMS);
+        // Known ones are still kept up to date.
+        feed(&mut t, 2.0, AP, param_value("MOT_BAT_VOLT_MAX", 16.8));
+        assert_eq!(t.param(&params::MOT_BAT_VOLT_MAX).unwrap().value, 16.8);
+        // A reboot forgets them all, and the table fills again.
+        feed(&mut t, 3.0, AP, position(900_000, 0, 0));
+        feed(&mut t, 4.0, AP, position(1_000, 0, 0));
+        assert_eq!(t.reboots(), 1);
+        assert!(t.params.is_empty());
     }
 
     #[test]
