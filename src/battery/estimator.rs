@@ -1141,6 +1141,37 @@ impl Estimator {
         self.below_min_since = None;
         Ok(())
     }
+
+    /// As [`resume`](Self::resume), when the time since the snapshot's last
+    /// sample is known (`gap_s`, same boot, measured on the wall clock) and
+    /// `first` is the first sample of the new process: the gap is
+    /// integrated when `first` is fed, with the current ramping from the
+    /// snapshot's last current to `first`'s (the pack went on discharging
+    /// while no daemon counted — a killed and restarted daemon in flight
+    /// would otherwise lose that charge at every restart). The trapezoid
+    /// is exact for a steady or ramping load; for anything else the SOC
+    /// variance grows by the worst case, half the difference of the two
+    /// currents over the gap, so the voltage corrects it.
+    pub fn resume_across(
+        &mut self,
+        s: &EstimatorSnapshot,
+        first: &Sample,
+        gap_s: f64,
+    ) -> Result<(), RestoreError> {
+        self.resume(s)?;
+        if let Some(l) = s.last_sample
+            && gap_s.is_finite()
+            && gap_s > 0.0
+            && first.is_usable()
+        {
+            self.last = Some((first.t.0 - gap_s, l.volts, l.amps));
+            let worst = 0.5 * (l.amps - first.amps.0).abs() * gap_s / self.qc;
+            if worst.is_finite() {
+                self.p[(SOC, SOC)] += worst * worst;
+            }
+        }
+        Ok(())
+    }
 }
 
 #[cfg(test)]

@@ -267,7 +267,16 @@ impl Service {
         };
         match state::decide_resume(&saved, &ctx, &p.resume_policy()) {
             state::ResumeDecision::Resume { age } => {
-                match self.pipeline.estimator_mut().resume(&saved.estimator) {
+                let estimator = self.pipeline.estimator_mut();
+                let resumed = match age {
+                    // Same boot: the charge drawn since the save is
+                    // counted across the gap.
+                    state::StateAge::Known(gap) => {
+                        estimator.resume_across(&saved.estimator, sample, gap)
+                    }
+                    _ => estimator.resume(&saved.estimator),
+                };
+                match resumed {
                     Ok(()) => tracing::info!(%age, "resumed the saved estimator state"),
                     Err(e) => tracing::warn!(error = %e, "saved state not usable"),
                 }
@@ -282,6 +291,14 @@ impl Service {
         let Some(path) = &self.state_file else {
             return;
         };
+        if !self.resumed {
+            // No usable sample yet, so the saved state has not been
+            // considered for resuming: writing this fresh estimator now
+            // would destroy it (the save timer's first tick is at start,
+            // and with the autopilot as the sensor the first sample can be
+            // a second away; a second kill inside that second lost SOC).
+            return;
+        }
         let s = state::PersistedState::new(
             &self.settings.profile,
             self.pipeline.estimator(),
