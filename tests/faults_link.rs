@@ -113,7 +113,10 @@ fn the_autopilot_goes_away_and_comes_back_on_the_same_port() {
         // Nothing while it is away.
         let n = w.commands;
         wire.watch(Duration::from_millis(500), |s| w.see(s));
-        assert_eq!(w.commands, n, "cycle {cycle}: override while the autopilot is away");
+        assert_eq!(
+            w.commands, n,
+            "cycle {cycle}: override while the autopilot is away"
+        );
         // It comes back on the same port, armed in the right mode.
         let listen = rebind(ap_addr);
         let back = Instant::now();
@@ -123,7 +126,8 @@ fn the_autopilot_goes_away_and_comes_back_on_the_same_port() {
             w.see(s);
             !s.from_autopilot && overriding(&s.msg)
         });
-        let resumed = resumed.unwrap_or_else(|| panic!("cycle {cycle}: no override after the return"));
+        let resumed =
+            resumed.unwrap_or_else(|| panic!("cycle {cycle}: no override after the return"));
         let recovery = resumed.at - back;
         eprintln!(
             "away/back cycle {cycle}: away {:?}, override stopped {stop_after:?} after the last \
@@ -230,7 +234,8 @@ fn an_autopilot_reboot_is_noticed_and_its_streams_and_parameters_asked_for_again
                 resumed = Some(s.at);
             }
         });
-        let asked_rate = asked_rate.unwrap_or_else(|| panic!("round {round}: SYS_STATUS rate not asked for again"));
+        let asked_rate = asked_rate
+            .unwrap_or_else(|| panic!("round {round}: SYS_STATUS rate not asked for again"));
         let asked_param = asked_param
             .unwrap_or_else(|| panic!("round {round}: sag-compensation parameters not read again"));
         eprintln!(
@@ -241,7 +246,10 @@ fn an_autopilot_reboot_is_noticed_and_its_streams_and_parameters_asked_for_again
             released.map(|t| t - rebooted),
             resumed.map(|t| t - rebooted),
         );
-        assert!(asked_rate - rebooted < Duration::from_secs(1), "round {round}");
+        assert!(
+            asked_rate - rebooted < Duration::from_secs(1),
+            "round {round}"
+        );
         if sag_compensation_on {
             // The autopilot now compensates itself: no override any more.
             let late = w.last_command.unwrap();
@@ -251,7 +259,10 @@ fn an_autopilot_reboot_is_noticed_and_its_streams_and_parameters_asked_for_again
             );
             let n = w.commands;
             wire.watch(Duration::from_secs(1), |s| w.see(s));
-            assert_eq!(w.commands, n, "round {round}: override despite double compensation");
+            assert_eq!(
+                w.commands, n,
+                "round {round}: override despite double compensation"
+            );
             let warned = warned.expect("no STATUSTEXT about double compensation");
             eprintln!(
                 "reboot {round}: double compensation refused {:?} after the reboot",
@@ -274,7 +285,10 @@ fn an_autopilot_reboot_is_noticed_and_its_streams_and_parameters_asked_for_again
                 w.see(s);
                 releases += u32::from(!s.from_autopilot && releasing(&s.msg));
             });
-            assert_eq!(releases, 0, "round {round}: the override flickers after the reboot");
+            assert_eq!(
+                releases, 0,
+                "round {round}: the override flickers after the reboot"
+            );
             assert!(
                 w.commands - n >= 15,
                 "round {round}: {} commands in 1 s after the reboot",
@@ -349,7 +363,10 @@ fn a_serial_device_unplugged_and_plugged_in_again() {
             }
             releasing(m)
         });
-        assert!(release.is_some(), "round {round}: no release after the unplug");
+        assert!(
+            release.is_some(),
+            "round {round}: no release after the unplug"
+        );
         let stop_after = last_command.max(unplugged) - unplugged;
         let released_after = unplugged.elapsed();
         assert!(
@@ -361,7 +378,10 @@ fn a_serial_device_unplugged_and_plugged_in_again() {
         let new = cable.plug();
         let plugged = Instant::now();
         let resumed = gcs.wait_for(Duration::from_secs(6), |_, m| overriding(m));
-        assert!(resumed.is_some(), "round {round}: no override after the replug");
+        assert!(
+            resumed.is_some(),
+            "round {round}: no override after the replug"
+        );
         let recovery = plugged.elapsed();
         assert!(
             flies_on_override(&rt, &ap, Duration::from_secs(2)),
@@ -425,7 +445,11 @@ fn only_its_own_vehicle_gets_the_override() {
                 && matches!(s.msg, MavMessage::PARAM_REQUEST_READ(_)))
             .is_some()
     );
-    assert!(wire2.wait_for(Duration::from_secs(5), |s| !s.from_autopilot).is_some());
+    assert!(
+        wire2
+            .wait_for(Duration::from_secs(5), |s| !s.from_autopilot)
+            .is_some()
+    );
     let inject = wire1.injector();
     let mut attempts = 0u32;
     let spoof = |seq: u8| {
@@ -497,15 +521,23 @@ fn only_its_own_vehicle_gets_the_override() {
         "identity: {attempts} spoofed heartbeats and stranger commands, 1 armed foreign \
          autopilot for 2 s: {overrides} overrides, {acks_to_strangers} acks to strangers"
     );
-    assert_eq!(overrides, 0, "override for another vehicle or a spoofed one");
+    assert_eq!(
+        overrides, 0,
+        "override for another vehicle or a spoofed one"
+    );
     assert_eq!(acks_to_strangers, 0, "a stranger's command was answered");
     assert_ne!(other.status.borrow().source, ThrottleSource::RcOverride);
     // Its own autopilot armed: the override, addressed to system 1 only.
     own.arm_stabilize();
     let armed = Instant::now();
-    let first = wire1.wait_for(Duration::from_secs(3), |s| !s.from_autopilot && overriding(&s.msg));
+    let first = wire1.wait_for(Duration::from_secs(3), |s| {
+        !s.from_autopilot && overriding(&s.msg)
+    });
     let first = first.expect("no override for its own armed vehicle");
-    eprintln!("identity: own vehicle overridden {:?} after arming", first.at - armed);
+    eprintln!(
+        "identity: own vehicle overridden {:?} after arming",
+        first.at - armed
+    );
     let mut targets = std::collections::BTreeSet::new();
     for wire in [&wire1, &wire2] {
         wire.watch(Duration::from_millis(500), |s| {

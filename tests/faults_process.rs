@@ -132,7 +132,10 @@ fn wait_saved_after(path: &Path, since: f64, within: Duration, what: &str) -> (f
         {
             return (soc, at);
         }
-        assert!(Instant::now() < deadline, "{what}: no save within {within:?}");
+        assert!(
+            Instant::now() < deadline,
+            "{what}: no save within {within:?}"
+        );
         std::thread::sleep(Duration::from_millis(20));
     }
 }
@@ -204,7 +207,10 @@ fn sigkill_during_a_flight_loses_no_more_than_half_a_point_of_soc() {
         // The comparison before the kill: both states as last saved.
         let (s_killed, at_killed) = soc(&state, "killed").expect("saved");
         let (s_twin, at_twin) = soc(&ref_state, "twin").expect("saved");
-        assert!(child.try_wait().unwrap().is_none(), "kill {k}: it exited by itself");
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "kill {k}: it exited by itself"
+        );
         child.kill().unwrap();
         let status = child.wait().unwrap();
         assert_eq!(status.signal(), Some(libc::SIGKILL), "kill {k}");
@@ -244,7 +250,10 @@ fn sigkill_during_a_flight_loses_no_more_than_half_a_point_of_soc() {
         } else {
             panic!("restart {i} did not resume:\n{text}");
         }
-        assert!(!text.contains("ignoring the saved state"), "restart {i}:\n{text}");
+        assert!(
+            !text.contains("ignoring the saved state"),
+            "restart {i}:\n{text}"
+        );
     }
     let worst = diffs
         .iter()

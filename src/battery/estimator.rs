@@ -1600,6 +1600,73 @@ mod tests {
     }
 
     #[test]
+    fn resume_across_counts_the_charge_drawn_in_the_gap() {
+        let profile = zippy();
+        let cfg = EstimatorConfig::default();
+        // A steady 20 A hover after a rest, 10 Hz.
+        let model = PackModel::new(&profile, Mismatch::NONE);
+        let mut pack = PackState::rested(0.9);
+        let samples: Vec<Sample> = (0..600)
+            .map(|k| {
+                let t = f64::from(k) / 10.0;
+                let i = if t < 5.0 { 0.0 } else { 20.0 };
+                let s = sample(t, pack.terminal_voltage(&model, i), i);
+                pack.step(&model, i, 0.1);
+                s
+            })
+            .collect();
+        let mut whole = Estimator::new(&profile, &cfg);
+        for s in &samples {
+            whole.update(s);
+        }
+        // Killed after sample 299 (t = 29.9 s), back at sample 320: 2.1 s
+        // without a daemon, on a new clock that starts at 0.
+        let mut before = Estimator::new(&profile, &cfg);
+        for s in &samples[..300] {
+            before.update(s);
+        }
+        let snap = before.snapshot();
+        let gap = samples[320].t.0 - samples[299].t.0;
+        let shifted = |s: &Sample| sample(s.t.0 - samples[320].t.0 + 0.05, s.volts.0, s.amps.0);
+        let run = |bridge: bool| {
+            let mut e = Estimator::new(&profile, &cfg);
+            let first = shifted(&samples[320]);
+            if bridge {
+                e.resume_across(&snap, &first, gap).unwrap();
+            } else {
+                e.resume(&snap).unwrap();
+            }
+            for s in &samples[320..] {
+                e.update(&shifted(s));
+            }
+            *e.estimate()
+        };
+        let (bridged, plain, truth) = (run(true), run(false), *whole.estimate());
+        let gap_mah = 20.0 * gap / 3.6;
+        assert!(
+            (bridged.consumed_mah - truth.consumed_mah).abs() < 0.01 * gap_mah,
+            "{} vs {}",
+            bridged.consumed_mah,
+            truth.consumed_mah
+        );
+        // Without the bridge the gap's charge is lost (the counted current
+        // is corrected by the learnt sensor error, hence not quite 20 A).
+        let lost = truth.consumed_mah - plain.consumed_mah;
+        assert!(lost > 0.5 * gap_mah, "{lost} of {gap_mah}");
+        assert!(
+            (bridged.soc.0 - truth.soc.0).abs() < 0.02,
+            "{} vs {}",
+            bridged.soc.0,
+            truth.soc.0
+        );
+        // A load that changed in the gap leaves the SOC less certain.
+        let mut e = Estimator::new(&profile, &cfg);
+        e.resume_across(&snap, &sample(0.05, samples[320].volts.0, 0.0), gap)
+            .unwrap();
+        assert!(e.p[(SOC, SOC)] > before.p[(SOC, SOC)]);
+    }
+
+    #[test]
     fn restore_refuses_bad_snapshots_and_changes_nothing() {
         let profile = zippy();
         let cfg = EstimatorConfig::default();

@@ -127,11 +127,13 @@ impl Drop for Autopilot {
 /// An ArduCopter-like autopilot of system `sysid` that takes RC overrides
 /// from system 1 (the companion).
 pub fn copter(sysid: u8) -> AutopilotConfig {
-    let mut c = AutopilotConfig::default();
-    c.identity = socpilot::link::ids::Identity::new(
-        socpilot::link::ids::SystemId(sysid),
-        socpilot::link::ids::ComponentId::AUTOPILOT,
-    );
+    let mut c = AutopilotConfig {
+        identity: socpilot::link::ids::Identity::new(
+            socpilot::link::ids::SystemId(sysid),
+            socpilot::link::ids::ComponentId::AUTOPILOT,
+        ),
+        ..AutopilotConfig::default()
+    };
     c.params.sysid_mygcs = 1;
     c
 }
