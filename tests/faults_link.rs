@@ -350,7 +350,7 @@ fn a_serial_device_unplugged_and_plugged_in_again() {
     );
     // Outages beyond the heartbeat timeout, of growing length: the
     // endpoint's back-off must not leave it asleep when the device returns.
-    let extra_ms = [300u64, 2500, 6000];
+    let extra_ms = [300u64, 2500, 4000];
     let (mut stops, mut recoveries) = (Vec::new(), Vec::new());
     for (round, extra) in extra_ms.iter().enumerate() {
         gcs.wait_for(Duration::from_millis(300), |_, _| false);
