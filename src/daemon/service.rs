@@ -273,7 +273,16 @@ impl Service {
         };
         match state::decide_resume(&saved, &ctx, &p.resume_policy()) {
             state::ResumeDecision::Resume { age } => {
-                match self.pipeline.estimator_mut().resume(&saved.estimator) {
+                let estimator = self.pipeline.estimator_mut();
+                let resumed = match age {
+                    // Same boot: the charge drawn since the save is
+                    // counted across the gap.
+                    state::StateAge::Known(gap) => {
+                        estimator.resume_across(&saved.estimator, sample, gap)
+                    }
+                    _ => estimator.resume(&saved.estimator),
+                };
+                match resumed {
                     Ok(()) => tracing::info!(%age, "resumed the saved estimator state"),
                     Err(e) => tracing::warn!(error = %e, "saved state not usable"),
                 }
@@ -288,6 +297,14 @@ impl Service {
         let Some(path) = &self.state_file else {
             return;
         };
+        if !self.resumed {
+            // No usable sample yet, so the saved state has not been
+            // considered for resuming: writing this fresh estimator now
+            // would destroy it (the save timer's first tick is at start,
+            // and with the autopilot as the sensor the first sample can be
+            // a second away; a second kill inside that second lost SOC).
+            return;
+        }
         let s = state::PersistedState::new(
             &self.settings.profile,
             self.pipeline.estimator(),
@@ -721,6 +738,13 @@ impl Service {
 /// Altitude targets a ground station may set, metres relative to home.
 const ALTITUDE_TARGET_RANGE_M: std::ops::RangeInclusive<f64> = -500.0..=5000.0;
 
+/// Longest wait between attempts to reopen a lost endpoint. A returning
+/// autopilot must get the override back within 2 s (issue 7): a reopen at
+/// most 0.5 s after the device or peer is back, plus its next 1 Hz
+/// heartbeat, fits; the link's default 5 s does not. A failed open of a
+/// missing serial device or a refused TCP connect costs next to nothing.
+const LINK_RECONNECT_MAX: Duration = Duration::from_millis(500);
+
 /// Period of the autopilot's SYS_STATUS when it is the sensor.
 const MAVLINK_SAMPLE_PERIOD_MS: u64 = 50;
 
@@ -795,6 +819,7 @@ pub async fn run_in(
         specs,
         LinkOptions {
             signing,
+            reconnect_max: LINK_RECONNECT_MAX,
             ..LinkOptions::default()
         },
         async move {
