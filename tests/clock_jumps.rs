@@ -179,7 +179,11 @@ fn wall_clock_steps_change_nothing_the_estimator_computes() {
         log2.contains("resumed the saved estimator state"),
         "no resume after the clock step:\n{log2}"
     );
-    let (_, _, first_after) = **after.first().expect("reports after the restart");
+    // (Before its first sample it says -1, "not counted".)
+    let (_, _, first_after) = **after
+        .iter()
+        .find(|r| r.2 >= 0)
+        .expect("counted reports after the restart");
     eprintln!("after the restart: {first_after} mAh");
     assert!(
         (first_after - mah_a).abs() <= 2,

@@ -225,10 +225,17 @@ pub fn battery_status(r: &BatteryReport<'_>) -> MavMessage {
     } else {
         UNKNOWN_CURRENT_CA
     };
-    // Consumption is counted from the first sample, so it is known (0)
-    // from the start. A slightly negative count (the sensor offset before
-    // the filter has learnt it) is sent as 0: -1 would mean "not counted".
-    let count = |x: f64| round_clamp(x, 0.0, f64::from(i32::MAX)).map_or(-1, |v| v as i32);
+    // Consumption is counted from the first sample; before the estimator
+    // has started (no sample yet, a saved state not yet resumed) it is
+    // unknown (-1), not 0, so a ground station never sees a count drop to
+    // zero and jump back across a restart. A slightly negative count (the
+    // sensor offset before the filter has learnt it) is sent as 0.
+    let started = e.status != SocStatus::Unknown;
+    let count = |x: f64| {
+        round_clamp(x, 0.0, f64::from(i32::MAX))
+            .filter(|_| started)
+            .map_or(-1, |v| v as i32)
+    };
     let battery_remaining = if e.status == SocStatus::Unknown {
         -1
     } else {
