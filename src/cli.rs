@@ -84,6 +84,15 @@ pub enum Command {
     /// and autopilot over a whole discharge, side by side with the
     /// baselines. `--autopilot-only` serves the fake autopilot alone.
     Sim(SimArgs),
+    /// Characterise a pack from bench logs: kb(SOC) and the thrust curve,
+    /// the OCV table, the capacity; writes a pack profile.
+    Calibrate {
+        #[command(subcommand)]
+        action: crate::calibrate::cli::CalibrateCommand,
+    },
+    /// Plot a sim or monitor CSV log (SOC, voltage, current, kb, thrust or
+    /// altitude over time) to .svg or .png.
+    Plot(crate::calibrate::cli::PlotArgs),
     /// The companion service: sample the pack, estimate SOC, send
     /// BATTERY_STATUS and the kb-scaled thrust command over MAVLink until
     /// SIGTERM or SIGINT.
@@ -214,6 +223,8 @@ pub fn run(cli: Cli) -> ExitCode {
         } => probe(config.as_deref(), sim, count, interval_ms),
         Command::Sim(args) => sim(&args),
         Command::Run { config } => run_daemon(config.as_deref()),
+        Command::Calibrate { action } => crate::calibrate::cli::run(&action),
+        Command::Plot(args) => crate::calibrate::cli::run_plot(&args),
     }
 }
 

@@ -29,6 +29,7 @@
 
 pub mod battery;
 pub mod bench;
+pub mod calibrate;
 pub mod cli;
 pub mod config;
 pub mod control;

@@ -1,0 +1,709 @@
+//! `socpilot calibrate …` and `socpilot plot`: argument structs and the
+//! thin glue from them to the library. Everything is computed first and
+//! the output files are renamed into place only when all succeeded.
+
+use std::fmt::Write as _;
+use std::io::Write as _;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use clap::Subcommand;
+
+use crate::battery::profile::Profile;
+
+use super::capacity::{self, CapacityOptions};
+use super::discharge::{
+    CapacitySource, DischargeOptions, FLOWN_FROM_PCT, FULL_WINDOW_S, Normalise, fit_discharge,
+};
+use super::log::Samples;
+use super::ocv::{OcvOptions, fit_ocv};
+use super::plot::{self, check_extension};
+use super::write::{self, Pending, commit, resolve_base};
+use super::CalibrateError;
+
+/// `socpilot calibrate` subcommands.
+#[derive(Debug, Subcommand)]
+pub enum CalibrateCommand {
+    /// kb(SOC) and the thrust curve from a constant-throttle discharge log
+    /// (time_s, current_a, voltage_v, thrust_g; the sim's `discharge`
+    /// scenario writes one): B-spline fit of thrust against SOC, inverted
+    /// and made piecewise linear like the paper's Tables 1 and 2.
+    Discharge(DischargeArgs),
+    /// The OCV→SOC table from a square-wave log (time_s, current_a,
+    /// voltage_v; the sim's `square` scenario): relaxed voltage at the end
+    /// of each rest against coulomb-counted SOC.
+    Ocv(OcvArgs),
+    /// Measured capacity and state of health from a discharge to the end of
+    /// the pack (time_s, current_a, voltage_v).
+    Capacity(CapacityArgs),
+}
+
+/// What every calibration reads.
+#[derive(Debug, clap::Args)]
+pub struct LogArgs {
+    /// The log: CSV with a header (see src/calibrate/log.rs for the
+    /// columns).
+    #[arg(value_name = "LOG.csv")]
+    pub log: PathBuf,
+    /// The profile to start from (cells, rated capacity, cutoff, every field
+    /// that is not calibrated): a built-in name or a profile file.
+    #[arg(long, value_name = "PROFILE|FILE", default_value = write::DEFAULT_BASE)]
+    pub base: String,
+    /// SOC of the pack when the log starts, %.
+    #[arg(long, value_name = "P", default_value_t = 100.0)]
+    pub start_soc: f64,
+    /// End of the pack: loaded voltage per cell below this (default: the
+    /// base profile's cell_v_min, the paper's 3.0 V).
+    #[arg(long, value_name = "V")]
+    pub cutoff_v_per_cell: Option<f64>,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct DischargeArgs {
+    #[command(flatten)]
+    pub log: LogArgs,
+    /// Qc of eq. 17 for the pack(s) logged; default: measured from the log
+    /// when it reaches the cutoff, else the base profile's rating.
+    #[arg(long, value_name = "C")]
+    pub capacity_mah: Option<f64>,
+    /// Interior knots of the piecewise-linear kb, % (Table 2's segments).
+    #[arg(long, value_name = "K,K,…", value_delimiter = ',', default_value = "10,50,90")]
+    pub knots: Vec<f64>,
+    /// Interior knots of the thrust B-spline, % (Table 1's).
+    #[arg(long, value_name = "K,K,…", value_delimiter = ',', default_value = "10,90")]
+    pub spline_knots: Vec<f64>,
+    /// What kb = 1 is: `start`, the thrust of the first seconds under load
+    /// on the full pack (what a controller is tuned on), or `spline`, the
+    /// fitted curve at 100 % (the paper's recipe; Table 1's spline runs
+    /// about 1 % below the first minute's thrust).
+    #[arg(long, value_enum, default_value_t = Normalise::Start)]
+    pub normalise: Normalise,
+    /// Throttle of the discharge (0..1) for the profile's thrust curve;
+    /// default: the log's thrust_command, else the base profile's.
+    #[arg(long, value_name = "X")]
+    pub throttle: Option<f64>,
+    /// Rows with more current than this are the discharge, A.
+    #[arg(long, value_name = "A", default_value_t = 1.0)]
+    pub min_current_a: f64,
+    /// Name of the written profile (default: the base's).
+    #[arg(long)]
+    pub name: Option<String>,
+    /// Write the calibrated profile here.
+    #[arg(short = 'o', long = "output", value_name = "FILE")]
+    pub output: Option<PathBuf>,
+    /// Draw the data and fits (.svg or .png), like the paper's Figs. 17–19.
+    #[arg(long, value_name = "FILE")]
+    pub plot: Option<PathBuf>,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct OcvArgs {
+    #[command(flatten)]
+    pub log: LogArgs,
+    /// Qc of eq. 17 for the pack(s) logged (default: the base's rating).
+    #[arg(long, value_name = "C")]
+    pub capacity_mah: Option<f64>,
+    /// The pack rests while |current| is below this, A.
+    #[arg(long, value_name = "A", default_value_t = 1.0)]
+    pub rest_current_a: f64,
+    /// A rest counts once it lasts this long, s.
+    #[arg(long, value_name = "S", default_value_t = 30.0)]
+    pub min_rest_s: f64,
+    /// Take each rest's last second as it is, without adding what the base
+    /// circuit's RC pairs still hold (the paper's plain reading).
+    #[arg(long)]
+    pub no_rc_correction: bool,
+    /// Name of the written profile (default: the base's).
+    #[arg(long)]
+    pub name: Option<String>,
+    /// Write the profile with the new OCV table here.
+    #[arg(short = 'o', long = "output", value_name = "FILE")]
+    pub output: Option<PathBuf>,
+    /// Draw the rests and the table (.svg or .png), like the paper's Fig. 25.
+    #[arg(long, value_name = "FILE")]
+    pub plot: Option<PathBuf>,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct CapacityArgs {
+    #[command(flatten)]
+    pub log: LogArgs,
+    /// Rows with more current than this count as loaded, A.
+    #[arg(long, value_name = "A", default_value_t = 1.0)]
+    pub min_current_a: f64,
+    /// Write the base profile with the measured capacity here.
+    #[arg(short = 'o', long = "output", value_name = "FILE")]
+    pub output: Option<PathBuf>,
+}
+
+/// `socpilot plot` options.
+#[derive(Debug, clap::Args)]
+pub struct PlotArgs {
+    /// A sim (`sim --csv`) or monitor (`monitor --csv`) log.
+    #[arg(value_name = "LOG.csv")]
+    pub log: PathBuf,
+    /// The figure (.svg or .png).
+    #[arg(short = 'o', long = "output", value_name = "FILE.svg")]
+    pub output: PathBuf,
+    /// More numeric columns to draw, each in its own panel.
+    #[arg(long = "column", value_name = "NAME")]
+    pub columns: Vec<String>,
+    /// Title (default: the log's file name).
+    #[arg(long)]
+    pub title: Option<String>,
+}
+
+/// Runs a `socpilot calibrate` subcommand.
+pub fn run(cmd: &CalibrateCommand) -> ExitCode {
+    let (name, result) = match cmd {
+        CalibrateCommand::Discharge(a) => ("discharge", discharge(a)),
+        CalibrateCommand::Ocv(a) => ("ocv", ocv(a)),
+        CalibrateCommand::Capacity(a) => ("capacity", capacity_cmd(a)),
+    };
+    finish(&format!("calibrate {name}"), result)
+}
+
+/// Runs `socpilot plot`.
+pub fn run_plot(args: &PlotArgs) -> ExitCode {
+    finish("plot", plot_log(args))
+}
+
+fn finish(what: &str, result: Result<String, CalibrateError>) -> ExitCode {
+    match result {
+        Ok(text) => {
+            let mut out = std::io::stdout().lock();
+            match out.write_all(text.as_bytes()).and_then(|()| out.flush()) {
+                Ok(()) => ExitCode::SUCCESS,
+                Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => ExitCode::SUCCESS,
+                Err(e) => {
+                    eprintln!("socpilot: cannot write to standard output: {e}");
+                    ExitCode::FAILURE
+                }
+            }
+        }
+        Err(e) => {
+            eprintln!("socpilot: {what}: {e}");
+            ExitCode::from(e.exit_code())
+        }
+    }
+}
+
+fn usage(msg: String) -> CalibrateError {
+    CalibrateError::Usage(msg)
+}
+
+fn check_common(a: &LogArgs) -> Result<(), CalibrateError> {
+    if !(a.start_soc.is_finite() && a.start_soc > 0.0 && a.start_soc <= 100.0) {
+        return Err(usage(format!(
+            "--start-soc must be above 0 and at most 100, got {}",
+            a.start_soc
+        )));
+    }
+    if let Some(v) = a.cutoff_v_per_cell
+        && !(v.is_finite() && (2.0..=4.5).contains(&v))
+    {
+        return Err(usage(format!(
+            "--cutoff-v-per-cell must be 2.0 to 4.5 V, got {v}"
+        )));
+    }
+    Ok(())
+}
+
+fn check_positive(flag: &str, v: Option<f64>) -> Result<(), CalibrateError> {
+    match v {
+        Some(x) if !(x.is_finite() && x > 0.0) => {
+            Err(usage(format!("{flag} must be a positive number, got {x}")))
+        }
+        _ => Ok(()),
+    }
+}
+
+fn check_knots(flag: &str, knots: &[f64]) -> Result<(), CalibrateError> {
+    let ok = knots.iter().all(|k| k.is_finite() && *k > 0.0 && *k < 100.0)
+        && knots.windows(2).all(|w| w[1] > w[0]);
+    if ok {
+        Ok(())
+    } else {
+        Err(usage(format!(
+            "{flag} must be strictly increasing SOC values strictly between 0 and 100, got {knots:?}"
+        )))
+    }
+}
+
+fn check_outputs(output: Option<&Path>, plot: Option<&Path>) -> Result<(), CalibrateError> {
+    if let Some(p) = plot {
+        check_extension(p)?;
+    }
+    if let (Some(o), Some(p)) = (output, plot)
+        && o == p
+    {
+        return Err(usage(format!(
+            "-o and --plot name the same file {}",
+            o.display()
+        )));
+    }
+    Ok(())
+}
+
+fn log_name(path: &Path) -> String {
+    path.file_name()
+        .map_or_else(|| path.display().to_string(), |n| n.to_string_lossy().into())
+}
+
+fn cutoff_v(a: &LogArgs, base: &Profile) -> f64 {
+    a.cutoff_v_per_cell.unwrap_or(base.spec.cell_v_min) * f64::from(base.cells())
+}
+
+fn renamed(base: &Profile, name: Option<&str>) -> Result<crate::battery::profile::ProfileSpec, CalibrateError> {
+    let mut spec = base.spec.clone();
+    if let Some(n) = name {
+        if n.trim().is_empty() {
+            return Err(usage("--name must not be empty".into()));
+        }
+        spec.name = n.to_string();
+    }
+    Ok(spec)
+}
+
+fn discharge(a: &DischargeArgs) -> Result<String, CalibrateError> {
+    check_common(&a.log)?;
+    check_positive("--capacity-mah", a.capacity_mah)?;
+    check_positive("--min-current-a", Some(a.min_current_a))?;
+    check_knots("--knots", &a.knots)?;
+    check_knots("--spline-knots", &a.spline_knots)?;
+    if let Some(t) = a.throttle
+        && !(t.is_finite() && (0.05..=1.0).contains(&t))
+    {
+        return Err(usage(format!("--throttle must be 0.05 to 1, got {t}")));
+    }
+    check_outputs(a.output.as_deref(), a.plot.as_deref())?;
+    let base = resolve_base(Some(&a.log.base))?;
+    let spec = renamed(&base, a.name.as_deref())?;
+    let samples = Samples::read_path(&a.log.log, true)?;
+    let opts = DischargeOptions {
+        start_soc_pct: a.log.start_soc,
+        capacity_c: a.capacity_mah.map(|m| m * 3.6),
+        rated_c: base.charge_capacity_c(),
+        cutoff_v: cutoff_v(&a.log, &base),
+        min_current_a: a.min_current_a,
+        settle_s: 1.0,
+        spline_knots: a.spline_knots.clone(),
+        kb_knots: a.knots.clone(),
+        normalise: a.normalise,
+    };
+    let fit = fit_discharge(&samples, &opts)?;
+    let name = log_name(&a.log.log);
+    let throttle = a.throttle.or(fit.throttle).or_else(|| {
+        base.spec
+            .thrust_curve
+            .as_ref()
+            .map(|c| c.throttle)
+    });
+    let mut notes = Vec::new();
+    let mut curve_throttle = throttle;
+    if fit.thrust.spline.coefficients().iter().any(|&c| c <= 0.0) {
+        notes.push(
+            "the thrust spline has a non-positive coefficient, which a profile's thrust_curve \
+             may not: the profile gets kb only"
+                .to_string(),
+        );
+        curve_throttle = None;
+    } else if throttle.is_none() {
+        notes.push(
+            "throttle unknown (no thrust_command column, no --throttle, none in the base): \
+             the profile gets kb only"
+                .to_string(),
+        );
+    }
+    let new_spec = write::with_discharge(&spec, &fit, curve_throttle, &name);
+
+    let mut out = String::new();
+    let _ = writeln!(
+        out,
+        "calibrate discharge: {} (base {}, {}S{}P)",
+        a.log.log.display(),
+        base.name(),
+        base.cells(),
+        base.spec.packs_parallel
+    );
+    let _ = writeln!(
+        out,
+        "log: {} rows; {} fitted (current above {} A, SOC 0–100 %), SOC {:.1} to {:.1} %{}{}",
+        samples.len(),
+        fit.used,
+        a.min_current_a,
+        fit.soc_range.0,
+        fit.soc_range.1,
+        throttle.map_or(String::new(), |t| format!(", throttle {t}")),
+        if fit.outside > 0 {
+            format!(", {} loaded rows outside 0–100 % SOC left out", fit.outside)
+        } else {
+            String::new()
+        }
+    );
+    let lowest = capacity::lowest_loaded_voltage(&samples, a.min_current_a).unwrap_or(f64::NAN);
+    let end = match fit.end {
+        Some(e) => format!(
+            "the pack reached the {:.2} V cutoff at line {} (t = {:.1} s)",
+            opts.cutoff_v, samples.lines[e.index], e.time_s
+        ),
+        None => format!(
+            "the log does not reach the {:.2} V cutoff (lowest loaded voltage {lowest:.3} V)",
+            opts.cutoff_v
+        ),
+    };
+    let _ = writeln!(
+        out,
+        "capacity: {:.0} mAh ({:.0} C), {}; {end}",
+        fit.capacity_c / 3.6,
+        fit.capacity_c,
+        match fit.capacity_source {
+            CapacitySource::Given => "from --capacity-mah",
+            CapacitySource::Measured => "measured from the log",
+            CapacitySource::Rated => "the base profile's rating",
+        }
+    );
+    let knots: Vec<String> = fit
+        .thrust
+        .spline
+        .knots()
+        .iter()
+        .map(|k| format!("{k}"))
+        .collect();
+    let _ = writeln!(
+        out,
+        "thrust spline (Table 1 form: cubic B-spline, knots {}):",
+        knots.join(",")
+    );
+    let coefs: Vec<String> = fit
+        .thrust
+        .spline
+        .coefficients()
+        .iter()
+        .enumerate()
+        .map(|(i, c)| format!("c{} {c:.2}", i + 1))
+        .collect();
+    let _ = writeln!(out, "  {}", coefs.join("  "));
+    let _ = writeln!(
+        out,
+        "  fit RMS {:.2} g ({:.2} % of the full pack's {:.1} g){}",
+        fit.thrust.rms,
+        100.0 * fit.thrust.rms / fit.thrust_full_g,
+        fit.thrust_full_g,
+        if fit.dip_g > 0.0 {
+            format!("; a dip of {:.2} g smoothed before inverting", fit.dip_g)
+        } else {
+            String::new()
+        }
+    );
+    let _ = writeln!(
+        out,
+        "kb = T_full / T(SOC), T_full = {:.1} g ({}; the spline at 100 %: {:.1} g)",
+        fit.thrust_full_g,
+        match fit.normalised {
+            Normalise::Start => format!("mean of the first {FULL_WINDOW_S} s under load"),
+            Normalise::Spline => "the spline at 100 %".to_string(),
+        },
+        fit.spline_full_g
+    );
+    let _ = writeln!(out, "kb segments (Table 2 form: kb = alpha·SOC + K, continuous):");
+    let _ = writeln!(out, "  segment  SOC from  SOC to      alpha        K");
+    for (i, (from, to, alpha, k)) in fit.kb.segments().iter().enumerate() {
+        let _ = writeln!(
+            out,
+            "  {:>7}  {from:>8}  {to:>6}  {alpha:>9.5}  {k:>7.4}",
+            i + 1
+        );
+    }
+    let _ = writeln!(
+        out,
+        "  fit RMS {:.5} (kb against T_full/T(SOC)); thrust this kb holds: RMS {:.3} % off \
+         T_full over 0–100 % SOC, {:.3} % over {}–100 %",
+        fit.kb_rms, fit.compensated_rms_pct, fit.compensated_flown_rms_pct, FLOWN_FROM_PCT
+    );
+    if !fit.kb_tied.is_empty() {
+        notes.push(format!(
+            "kb would rise with SOC between knots; held level at {:?} % (a knee too sharp for \
+             the knots: try more --knots)",
+            fit.kb_tied
+        ));
+    }
+    let _ = writeln!(
+        out,
+        "  kb at 100/50/10/0 %: {:.4} {:.4} {:.4} {:.4} (base {}: {:.4} {:.4} {:.4} {:.4})",
+        fit.kb.eval(100.0),
+        fit.kb.eval(50.0),
+        fit.kb.eval(10.0),
+        fit.kb.eval(0.0),
+        base.name(),
+        base.kb_at(100.0),
+        base.kb_at(50.0),
+        base.kb_at(10.0),
+        base.kb_at(0.0)
+    );
+    for n in &notes {
+        let _ = writeln!(out, "note: {n}");
+    }
+    let header = format!(
+        "Pack profile written by socpilot calibrate discharge from {name}\n\
+         (base {}): kb and thrust_curve calibrated, every other field the base's.",
+        base.name()
+    );
+    let mut pending = Vec::new();
+    if let Some(o) = &a.output {
+        let text = write::render(&new_spec, &header, &name)?;
+        pending.push(Pending::with_text(o, &text)?);
+    }
+    if let Some(p) = &a.plot {
+        let title = format!("calibrate discharge: {name} (base {})", base.name());
+        pending.push(plot::render(&plot::discharge_figure(&fit, &base, &title), p)?);
+    }
+    describe_outputs(&mut out, &pending, &new_spec.name);
+    commit(pending)?;
+    Ok(out)
+}
+
+fn describe_outputs(out: &mut String, pending: &[Pending], profile: &str) {
+    for p in pending {
+        let is_plot = p
+            .dest()
+            .extension()
+            .and_then(|e| e.to_str())
+            .is_some_and(|e| e.eq_ignore_ascii_case("svg") || e.eq_ignore_ascii_case("png"));
+        if is_plot {
+            let _ = writeln!(out, "plot: {}", p.dest().display());
+        } else {
+            let _ = writeln!(out, "wrote {} (profile {profile})", p.dest().display());
+        }
+    }
+    if pending.is_empty() {
+        let _ = writeln!(out, "(nothing written: give -o FILE for the profile)");
+    }
+}
+
+fn ocv(a: &OcvArgs) -> Result<String, CalibrateError> {
+    check_common(&a.log)?;
+    check_positive("--capacity-mah", a.capacity_mah)?;
+    check_positive("--rest-current-a", Some(a.rest_current_a))?;
+    check_positive("--min-rest-s", Some(a.min_rest_s))?;
+    check_outputs(a.output.as_deref(), a.plot.as_deref())?;
+    let base = resolve_base(Some(&a.log.base))?;
+    let spec = renamed(&base, a.name.as_deref())?;
+    let samples = Samples::read_path(&a.log.log, false)?;
+    let capacity_c = a.capacity_mah.map_or(base.charge_capacity_c(), |m| m * 3.6);
+    let opts = OcvOptions {
+        start_soc_pct: a.log.start_soc,
+        capacity_c,
+        rest_current_a: a.rest_current_a,
+        min_rest_s: a.min_rest_s,
+        average_s: 1.0,
+    };
+    let circuit = crate::battery::model::PackModel::new(&base, crate::battery::model::Mismatch::NONE);
+    let fit = fit_ocv(
+        &samples,
+        &base.ocv,
+        (!a.no_rc_correction).then_some(&circuit),
+        &opts,
+    )?;
+    let name = log_name(&a.log.log);
+    let cells = f64::from(base.cells());
+    let mut out = String::new();
+    let _ = writeln!(
+        out,
+        "calibrate ocv: {} (base {}, {}S{}P)",
+        a.log.log.display(),
+        base.name(),
+        base.cells(),
+        base.spec.packs_parallel
+    );
+    let _ = writeln!(
+        out,
+        "capacity {:.0} mAh ({}), start SOC {} %; rests: |current| below {} A for at least {} s \
+         (the log's first rest at any length), relaxed voltage = mean of the last second{}",
+        capacity_c / 3.6,
+        if a.capacity_mah.is_some() {
+            "from --capacity-mah"
+        } else {
+            "the base profile's rating"
+        },
+        a.log.start_soc,
+        a.rest_current_a,
+        a.min_rest_s,
+        if a.no_rc_correction {
+            ""
+        } else {
+            " plus what the base circuit's RC pairs still hold (eqs. 9–10 over the logged current)"
+        }
+    );
+    let _ = writeln!(
+        out,
+        "  rest  lines            rest s    SOC %   relaxed V  RC mV/cell   OCV V/cell  base V/cell  diff mV/cell"
+    );
+    for (i, r) in fit.rests.iter().enumerate() {
+        let b = base.ocv.eval(r.soc_pct);
+        let _ = writeln!(
+            out,
+            "  {:>4}  {:>7}-{:<7}  {:>6.1}  {:>7.2}  {:>10.4}  {:>10.1}  {:>11.4}  {:>11.4}  {:>12.1}",
+            i + 1,
+            r.first_line,
+            r.last_line,
+            r.end_s - r.start_s,
+            r.soc_pct,
+            r.measured_v,
+            1000.0 * r.rc_left_v / cells,
+            r.voltage_v / cells,
+            b / cells,
+            1000.0 * (r.voltage_v - b) / cells
+        );
+    }
+    if fit.outside > 0 {
+        let _ = writeln!(
+            out,
+            "  {} rest(s) left out: SOC outside 0–100 % (check --capacity-mah and --start-soc)",
+            fit.outside
+        );
+    }
+    let (lo, hi) = fit.measured_range;
+    let _ = writeln!(
+        out,
+        "table: {} points; measured SOC {lo:.1} to {hi:.1} %{}{}; isotonic adjustment at most \
+         {:.2} mV/cell",
+        fit.points.len(),
+        if lo > 0.0 {
+            format!(", below {lo:.1} % the base's shape")
+        } else {
+            String::new()
+        },
+        if hi < 100.0 {
+            format!(", above {hi:.1} % the base's shape")
+        } else {
+            String::new()
+        },
+        1000.0 * fit.isotonic_adjust_v / cells
+    );
+    let new_spec = write::with_ocv(&spec, &fit);
+    let header = format!(
+        "Pack profile written by socpilot calibrate ocv from {name}\n\
+         (base {}): ocv.points calibrated (measured SOC {lo:.1} to {hi:.1} %),\n\
+         every other field the base's.",
+        base.name()
+    );
+    let mut pending = Vec::new();
+    if let Some(o) = &a.output {
+        let text = write::render(&new_spec, &header, &name)?;
+        pending.push(Pending::with_text(o, &text)?);
+    }
+    if let Some(p) = &a.plot {
+        let title = format!("calibrate ocv: {name} (base {})", base.name());
+        pending.push(plot::render(&plot::ocv_figure(&fit, &base, &title), p)?);
+    }
+    describe_outputs(&mut out, &pending, &new_spec.name);
+    commit(pending)?;
+    Ok(out)
+}
+
+fn capacity_cmd(a: &CapacityArgs) -> Result<String, CalibrateError> {
+    check_common(&a.log)?;
+    check_positive("--min-current-a", Some(a.min_current_a))?;
+    let base = resolve_base(Some(&a.log.base))?;
+    let samples = Samples::read_path(&a.log.log, false)?;
+    let opts = CapacityOptions {
+        start_soc_pct: a.log.start_soc,
+        cutoff_v: cutoff_v(&a.log, &base),
+        min_current_a: a.min_current_a,
+        rated_c: base.charge_capacity_c(),
+    };
+    let r = capacity::measure(&samples, &opts)?;
+    let name = log_name(&a.log.log);
+    let mut out = String::new();
+    let _ = writeln!(
+        out,
+        "calibrate capacity: {} (base {}, {}S{}P)",
+        a.log.log.display(),
+        base.name(),
+        base.cells(),
+        base.spec.packs_parallel
+    );
+    let _ = writeln!(
+        out,
+        "end of pack: line {}, t = {:.1} s, {:.3} V under load (cutoff {:.2} V)",
+        samples.lines[r.end.index], r.end.time_s, r.end.voltage_v, opts.cutoff_v
+    );
+    let _ = writeln!(
+        out,
+        "charge drawn: {:.0} mAh ({:.0} C) from {} % SOC, mean current {:.2} A, energy {:.1} Wh",
+        r.end.charge_c / 3.6,
+        r.end.charge_c,
+        a.log.start_soc,
+        r.mean_current_a,
+        r.energy_wh
+    );
+    let _ = writeln!(
+        out,
+        "capacity: {:.0} mAh measured, {:.0} mAh rated ({} mAh × {}) → state of health {:.1} %",
+        r.capacity_c / 3.6,
+        r.rated_c / 3.6,
+        base.spec.capacity_mah,
+        base.spec.packs_parallel,
+        r.state_of_health_pct
+    );
+    let mut pending = Vec::new();
+    if let Some(o) = &a.output {
+        let spec = write::with_capacity(&base.spec, r.capacity_c);
+        let header = format!(
+            "Pack profile written by socpilot calibrate capacity from {name}\n\
+             (base {}): capacity_mah measured ({:.1} % of the base's), every other field the base's.",
+            base.name(),
+            r.state_of_health_pct
+        );
+        let text = write::render(&spec, &header, &name)?;
+        pending.push(Pending::with_text(o, &text)?);
+        let _ = writeln!(
+            out,
+            "wrote {} (capacity_mah = {})",
+            o.display(),
+            spec.capacity_mah
+        );
+    }
+    commit(pending)?;
+    Ok(out)
+}
+
+fn plot_log(a: &PlotArgs) -> Result<String, CalibrateError> {
+    check_extension(&a.output)?;
+    let cols = plot::read_log(&a.log, &a.columns)?;
+    let title = a.title.clone().unwrap_or_else(|| log_name(&a.log));
+    let p = plot::log_figure(&cols, &a.columns, &title);
+    if p.figure.panels.is_empty() {
+        return Err(super::log::LogError::Unusable {
+            path: a.log.display().to_string(),
+            what: format!(
+                "no known column with varying values to plot ({} rows; skipped: {})",
+                p.rows,
+                if p.skipped.is_empty() {
+                    "none found".to_string()
+                } else {
+                    p.skipped.join(", ")
+                }
+            ),
+        }
+        .into());
+    }
+    let pending = plot::render(&p.figure, &a.output)?;
+    let mut out = format!(
+        "plot: {} ({} rows{}; drew {})\n",
+        a.output.display(),
+        p.rows,
+        if p.groups > 1 {
+            format!(", {} batteries", p.groups)
+        } else {
+            String::new()
+        },
+        p.drawn.join(", ")
+    );
+    if !p.skipped.is_empty() {
+        let _ = writeln!(out, "skipped: {}", p.skipped.join(", "));
+    }
+    commit(vec![pending])?;
+    Ok(out)
+}

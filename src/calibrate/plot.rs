@@ -1,0 +1,729 @@
+//! Figures: the calibration fits like the paper's Figs. 17–19 (thrust
+//! against SOC with its B-spline; kb and its piecewise-linear
+//! approximation) and Fig. 25 (the OCV table from the rests), and
+//! `socpilot plot`, which draws whatever a sim or monitor CSV holds over
+//! time. SVG or PNG by extension, written atomically.
+
+use std::path::Path;
+
+use plotters::coord::Shift;
+use plotters::prelude::*;
+
+use crate::battery::profile::Profile;
+
+use super::CalibrateError;
+use super::discharge::DischargeFit;
+use super::log::{self, Cells, Columns, LogError, Request};
+use super::ocv::OcvFit;
+use super::write::Pending;
+
+/// How a series is drawn.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Style {
+    Line,
+    Dashed,
+    /// Unconnected dots of this radius (px).
+    Dots(u32),
+}
+
+/// One series of a panel.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Series {
+    pub label: String,
+    pub color: RGBColor,
+    pub style: Style,
+    pub points: Vec<(f64, f64)>,
+}
+
+/// One panel: a y axis and its series over the shared x axis.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Panel {
+    pub y_label: String,
+    pub series: Vec<Series>,
+}
+
+/// A figure: panels stacked over one x axis.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Figure {
+    pub title: String,
+    pub x_label: String,
+    pub panels: Vec<Panel>,
+}
+
+const BLUE: RGBColor = RGBColor(31, 119, 180);
+const ORANGE: RGBColor = RGBColor(255, 127, 14);
+const GREEN: RGBColor = RGBColor(44, 160, 44);
+const RED: RGBColor = RGBColor(214, 39, 40);
+const PURPLE: RGBColor = RGBColor(148, 103, 189);
+const BROWN: RGBColor = RGBColor(140, 86, 75);
+const GREY: RGBColor = RGBColor(127, 127, 127);
+const LIGHT: RGBColor = RGBColor(174, 199, 232);
+const PALETTE: [RGBColor; 6] = [BLUE, ORANGE, GREEN, RED, PURPLE, BROWN];
+
+/// Fonts tried for text, first match wins (SOCPILOT_FONT before these);
+/// the same list as the simulator's figures.
+const FONT_PATHS: &[&str] = &[
+    "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
+    "/usr/share/fonts/TTF/DejaVuSans.ttf",
+    "/usr/share/fonts/dejavu/DejaVuSans.ttf",
+    "/usr/share/fonts/truetype/liberation/LiberationSans-Regular.ttf",
+    "/usr/share/fonts/liberation/LiberationSans-Regular.ttf",
+];
+
+/// Registers a font for plotters' text once; the paths tried when none
+/// loads.
+fn register_font() -> Result<(), String> {
+    use std::sync::OnceLock;
+    static RESULT: OnceLock<Result<(), String>> = OnceLock::new();
+    RESULT
+        .get_or_init(|| {
+            let candidates: Vec<String> = std::env::var("SOCPILOT_FONT")
+                .ok()
+                .into_iter()
+                .chain(FONT_PATHS.iter().map(|s| s.to_string()))
+                .collect();
+            for path in &candidates {
+                if let Ok(bytes) = std::fs::read(path) {
+                    // plotters keeps fonts for the life of the process.
+                    let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
+                    if plotters::style::register_font("sans-serif", FontStyle::Normal, bytes)
+                        .is_ok()
+                    {
+                        return Ok(());
+                    }
+                }
+            }
+            Err(candidates.join(", "))
+        })
+        .clone()
+}
+
+/// The image format of `path`, or a usage error naming it.
+pub fn check_extension(path: &Path) -> Result<(), CalibrateError> {
+    match extension(path).as_deref() {
+        Some("svg" | "png") => Ok(()),
+        _ => Err(CalibrateError::Usage(format!(
+            "{}: a plot file must end in .svg or .png",
+            path.display()
+        ))),
+    }
+}
+
+fn extension(path: &Path) -> Option<String> {
+    path.extension()
+        .and_then(|e| e.to_str())
+        .map(str::to_ascii_lowercase)
+}
+
+/// Draws `fig` into a temporary file beside `dest`; [`super::write::commit`]
+/// puts it in place.
+pub fn render(fig: &Figure, dest: &Path) -> Result<Pending, CalibrateError> {
+    check_extension(dest)?;
+    let shown = dest.display().to_string();
+    let draw_err = |message: String| CalibrateError::Write {
+        path: shown.clone(),
+        message,
+    };
+    if fig.panels.is_empty() {
+        return Err(CalibrateError::Usage(format!("{shown}: nothing to plot")));
+    }
+    let height = (260 * fig.panels.len() as u32 + 60).clamp(500, 2000);
+    let size = (1000, height);
+    let font = register_font();
+    if extension(dest).as_deref() == Some("svg") {
+        let mut text = String::new();
+        {
+            let root = SVGBackend::with_string(&mut text, size).into_drawing_area();
+            draw(&root, fig, font.is_ok()).map_err(draw_err)?;
+            root.present().map_err(|e| draw_err(e.to_string()))?;
+        }
+        Pending::with_text(dest, &text)
+    } else {
+        if let Err(tried) = font {
+            return Err(CalibrateError::Write {
+                path: shown,
+                message: format!(
+                    "a PNG needs a TrueType font and none was found (tried {tried}); set \
+                     SOCPILOT_FONT to a .ttf file or write an .svg"
+                ),
+            });
+        }
+        let pending = Pending::new(dest)?;
+        {
+            let root = BitMapBackend::new(pending.temp_path(), size).into_drawing_area();
+            draw(&root, fig, true).map_err(draw_err)?;
+            root.present().map_err(|e| draw_err(e.to_string()))?;
+        }
+        Ok(pending)
+    }
+}
+
+fn range(values: impl Iterator<Item = f64>) -> (f64, f64) {
+    let (lo, hi) = values
+        .filter(|v| v.is_finite())
+        .fold((f64::MAX, f64::MIN), |(lo, hi), v| (lo.min(v), hi.max(v)));
+    if lo > hi {
+        return (0.0, 1.0);
+    }
+    let pad = ((hi - lo) * 0.05).max(1e-3 * hi.abs().max(1.0));
+    (lo - pad, hi + pad)
+}
+
+fn draw<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    fig: &Figure,
+    text: bool,
+) -> Result<(), String> {
+    root.fill(&WHITE).map_err(|e| e.to_string())?;
+    let root = if text {
+        root.titled(&fig.title, ("sans-serif", 22))
+            .map_err(|e| e.to_string())?
+    } else {
+        root.clone()
+    };
+    let xs = || {
+        fig.panels
+            .iter()
+            .flat_map(|p| &p.series)
+            .flat_map(|s| s.points.iter().map(|p| p.0))
+    };
+    let (x_lo, x_hi) = {
+        let (lo, hi) = range(xs());
+        let pad = (hi - lo) / 1.1 * 0.05;
+        (lo + pad, hi - pad)
+    };
+    let areas = root.split_evenly((fig.panels.len(), 1));
+    for (area, panel) in areas.iter().zip(&fig.panels) {
+        let (y_lo, y_hi) = range(
+            panel
+                .series
+                .iter()
+                .flat_map(|s| s.points.iter().map(|p| p.1)),
+        );
+        let mut builder = ChartBuilder::on(area);
+        builder.margin(10);
+        if text {
+            builder.x_label_area_size(35).y_label_area_size(70);
+        }
+        let mut chart = builder
+            .build_cartesian_2d(x_lo..x_hi.max(x_lo + 1e-9), y_lo..y_hi)
+            .map_err(|e| e.to_string())?;
+        let mut mesh = chart.configure_mesh();
+        if text {
+            mesh.x_desc(fig.x_label.as_str())
+                .y_desc(panel.y_label.as_str());
+        } else {
+            mesh.disable_x_mesh().disable_y_mesh();
+        }
+        mesh.draw().map_err(|e| e.to_string())?;
+        let legend = text && panel.series.len() <= 12;
+        for s in &panel.series {
+            let stride = (s.points.len() / 4000).max(1);
+            let pts: Vec<(f64, f64)> = s
+                .points
+                .iter()
+                .step_by(stride)
+                .copied()
+                .filter(|p| p.0.is_finite() && p.1.is_finite())
+                .collect();
+            let color = s.color;
+            let drawn = match s.style {
+                Style::Line => chart
+                    .draw_series(LineSeries::new(pts, color.stroke_width(2)))
+                    .map_err(|e| e.to_string())?,
+                Style::Dashed => chart
+                    .draw_series(DashedLineSeries::new(pts, 8, 6, color.stroke_width(2)))
+                    .map_err(|e| e.to_string())?,
+                Style::Dots(r) => chart
+                    .draw_series(pts.into_iter().map(|p| Circle::new(p, r, color.filled())))
+                    .map_err(|e| e.to_string())?,
+            };
+            if legend {
+                drawn
+                    .label(s.label.as_str())
+                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color));
+            }
+        }
+        if legend {
+            chart
+                .configure_series_labels()
+                .background_style(WHITE.mix(0.8))
+                .border_style(BLACK)
+                .draw()
+                .map_err(|e| e.to_string())?;
+        }
+    }
+    Ok(())
+}
+
+/// A SOC grid for drawing profile curves.
+fn grid(f: impl Fn(f64) -> f64) -> Vec<(f64, f64)> {
+    (0..=500)
+        .map(|k| {
+            let x = f64::from(k) / 5.0;
+            (x, f(x))
+        })
+        .collect()
+}
+
+/// Figs. 17–19: thrust against SOC with the B-spline, and kb with its
+/// piecewise-linear approximation; the base profile's curves dashed.
+pub fn discharge_figure(fit: &DischargeFit, base: &Profile, title: &str) -> Figure {
+    let mut thrust = vec![
+        Series {
+            label: "logged thrust".into(),
+            color: LIGHT,
+            style: Style::Dots(1),
+            points: fit.points.clone(),
+        },
+        Series {
+            label: format!("cubic B-spline (RMS {:.2} g)", fit.thrust.rms),
+            color: BLUE,
+            style: Style::Line,
+            points: grid(|x| fit.thrust.spline.eval(x)),
+        },
+    ];
+    if let Some(c) = &base.thrust_curve {
+        thrust.push(Series {
+            label: format!("{} thrust curve", base.name()),
+            color: GREY,
+            style: Style::Dashed,
+            points: grid(|x| c.eval(x)),
+        });
+    }
+    let kb = vec![
+        Series {
+            label: "kb = T_full / T(SOC)".into(),
+            color: BLUE,
+            style: Style::Line,
+            points: fit.kb_curve.clone(),
+        },
+        Series {
+            label: format!("piecewise linear (RMS {:.4})", fit.kb_rms),
+            color: RED,
+            style: Style::Line,
+            points: grid(|x| fit.kb.eval(x)),
+        },
+        Series {
+            label: format!("{} kb", base.name()),
+            color: GREY,
+            style: Style::Dashed,
+            points: grid(|x| base.kb_at(x)),
+        },
+    ];
+    Figure {
+        title: title.to_string(),
+        x_label: "SOC [%]".into(),
+        panels: vec![
+            Panel {
+                y_label: "thrust [g]".into(),
+                series: thrust,
+            },
+            Panel {
+                y_label: "kb".into(),
+                series: kb,
+            },
+        ],
+    }
+}
+
+/// Fig. 25: the logged voltage over SOC, the relaxed rest voltages and the
+/// table through them; below, the table against the base profile's.
+pub fn ocv_figure(fit: &OcvFit, base: &Profile, title: &str) -> Figure {
+    let table = |x: f64| {
+        let t = crate::battery::table::Table::new(
+            &fit.points,
+            crate::battery::table::Monotonicity::Increasing,
+        );
+        t.map_or(f64::NAN, |t| t.eval(x))
+    };
+    let cells = f64::from(base.cells());
+    let table_pts: Vec<(f64, f64)> = fit.points.iter().map(|p| (p[0], p[1])).collect();
+    Figure {
+        title: title.to_string(),
+        x_label: "SOC [%]".into(),
+        panels: vec![
+            Panel {
+                y_label: "voltage [V]".into(),
+                series: vec![
+                    Series {
+                        label: "logged voltage".into(),
+                        color: LIGHT,
+                        style: Style::Dots(1),
+                        points: fit.trace.clone(),
+                    },
+                    Series {
+                        label: format!("relaxed voltage, {} rests", fit.rests.len()),
+                        color: RED,
+                        style: Style::Dots(4),
+                        points: fit.rests.iter().map(|r| (r.soc_pct, r.voltage_v)).collect(),
+                    },
+                    Series {
+                        label: "OCV table".into(),
+                        color: BLUE,
+                        style: Style::Line,
+                        points: table_pts,
+                    },
+                    Series {
+                        label: format!("{} OCV", base.name()),
+                        color: GREY,
+                        style: Style::Dashed,
+                        points: grid(|x| base.ocv.eval(x)),
+                    },
+                ],
+            },
+            Panel {
+                y_label: "table − base [mV/cell]".into(),
+                series: vec![Series {
+                    label: format!("OCV table − {} OCV", base.name()),
+                    color: GREEN,
+                    style: Style::Line,
+                    points: grid(|x| 1000.0 * (table(x) - base.ocv.eval(x)) / cells),
+                }],
+            },
+        ],
+    }
+}
+
+/// Names `socpilot plot` reads as the time axis, first match wins.
+pub const TIME_COLUMNS: &[&str] = &["time_s", "t_s", "time", "timestamp_s", "timestamp"];
+
+/// Text columns that tell batteries apart in a monitor log; rows are split
+/// into one line per distinct combination.
+pub const KEY_COLUMNS: &[&str] = &[
+    "sysid",
+    "system_id",
+    "system",
+    "compid",
+    "component_id",
+    "component",
+    "battery_id",
+    "battery",
+];
+
+/// The panels `socpilot plot` knows, top to bottom: (y label, columns).
+/// `setpoint` joins altitude when altitude varies, else thrust.
+const PANELS: &[(&str, &[&str])] = &[
+    ("altitude [m]", &["altitude_m", "setpoint"]),
+    ("thrust [g]", &["thrust_g", "setpoint"]),
+    ("throttle", &["thrust_command", "throttle"]),
+    ("SOC [%]", &["soc_true_pct", "soc_est_pct", "soc_pct"]),
+    ("kb", &["kb"]),
+    ("voltage [V]", &["voltage_v"]),
+    ("current [A]", &["current_a"]),
+    ("consumed [mAh]", &["consumed_mah"]),
+    ("time remaining [s]", &["time_remaining_s"]),
+];
+
+/// What `socpilot plot` drew.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LogPlot {
+    pub figure: Figure,
+    pub rows: usize,
+    /// Column names drawn.
+    pub drawn: Vec<String>,
+    /// Known columns left out, with why.
+    pub skipped: Vec<String>,
+    /// Distinct batteries (1 without key columns).
+    pub groups: usize,
+}
+
+/// Reads a sim or monitor CSV for plotting: the time column, every known
+/// numeric column it has, and `extra` columns (each in its own panel).
+pub fn read_log(path: &Path, extra: &[String]) -> Result<Columns, LogError> {
+    let shown = path.display().to_string();
+    let file = std::fs::File::open(path).map_err(|error| LogError::Unreadable {
+        path: shown.clone(),
+        error,
+    })?;
+    read_log_from(std::io::BufReader::new(file), &shown, extra)
+}
+
+/// As [`read_log`], from any reader (`path` names it in errors).
+pub fn read_log_from<R: std::io::Read>(
+    reader: R,
+    path: &str,
+    extra: &[String],
+) -> Result<Columns, LogError> {
+    // Peek the header to pick the time column, then read.
+    let mut buf = Vec::new();
+    let mut reader = reader;
+    reader
+        .read_to_end(&mut buf)
+        .map_err(|error| LogError::Unreadable {
+            path: path.to_string(),
+            error,
+        })?;
+    let header = csv::ReaderBuilder::new()
+        .trim(csv::Trim::All)
+        .from_reader(buf.as_slice())
+        .headers()
+        .map(|h| h.iter().map(str::to_string).collect::<Vec<_>>())
+        .unwrap_or_default();
+    let time = TIME_COLUMNS
+        .iter()
+        .find(|t| header.iter().any(|h| h == *t))
+        .copied()
+        .unwrap_or(log::TIME);
+    let mut optional: Vec<&str> = Vec::new();
+    let known = PANELS.iter().flat_map(|(_, cols)| cols.iter().copied());
+    for c in known.chain(extra.iter().map(String::as_str)) {
+        if c != time && !optional.contains(&c) {
+            optional.push(c);
+        }
+    }
+    let missing_extra = extra.iter().find(|e| !header.contains(e));
+    if let (Some(e), false) = (missing_extra, header.is_empty()) {
+        return Err(LogError::MissingColumn {
+            path: path.to_string(),
+            column: e.clone(),
+            found: header.join(", "),
+        });
+    }
+    let required = [time];
+    log::read(
+        buf.as_slice(),
+        path,
+        &Request {
+            required: &required,
+            optional: &optional,
+            text: KEY_COLUMNS,
+            cells: Cells::Gaps,
+        },
+    )
+}
+
+/// Builds `socpilot plot`'s figure from a log read by [`read_log`]: one
+/// panel per known quantity the log has (constant or empty columns are
+/// skipped), each battery its own line.
+pub fn log_figure(cols: &Columns, extra: &[String], title: &str) -> LogPlot {
+    let time_name = cols.names.first().cloned().unwrap_or_default();
+    let t = cols.get(&time_name).unwrap_or(&[]);
+    let t0 = t.iter().copied().filter(|v| v.is_finite()).reduce(f64::min);
+    let span = t
+        .iter()
+        .copied()
+        .filter(|v| v.is_finite())
+        .reduce(f64::max)
+        .zip(t0)
+        .map_or(0.0, |(hi, lo)| hi - lo);
+    let (scale, unit) = if span > 300.0 {
+        (1.0 / 60.0, "min")
+    } else {
+        (1.0, "s")
+    };
+    let t0 = t0.unwrap_or(0.0);
+    // Groups by the key columns present.
+    let keys: Vec<&[String]> = KEY_COLUMNS.iter().filter_map(|k| cols.get_text(k)).collect();
+    let key_of = |i: usize| -> String {
+        keys.iter()
+            .map(|k| k[i].as_str())
+            .collect::<Vec<_>>()
+            .join("/")
+    };
+    let mut group_names: Vec<String> = Vec::new();
+    let mut group_of = Vec::with_capacity(cols.len());
+    for i in 0..cols.len() {
+        let k = key_of(i);
+        let g = match group_names.iter().position(|n| *n == k) {
+            Some(g) => g,
+            None => {
+                group_names.push(k);
+                group_names.len() - 1
+            }
+        };
+        group_of.push(g);
+    }
+    let groups = group_names.len().max(1);
+    let usable = |name: &str| -> Result<(), String> {
+        let Some(v) = cols.get(name) else {
+            return Err(String::new());
+        };
+        let mut finite = v.iter().copied().filter(|x| x.is_finite());
+        match finite.next() {
+            None => Err(format!("{name} (no values)")),
+            Some(first) => {
+                if finite.all(|x| x == first) {
+                    Err(format!("{name} (constant {first})"))
+                } else {
+                    Ok(())
+                }
+            }
+        }
+    };
+    let altitude_varies = usable("altitude_m").is_ok();
+    let mut panels = Vec::new();
+    let mut drawn = Vec::new();
+    let mut skipped = Vec::new();
+    let mut layout: Vec<(String, Vec<&str>)> = PANELS
+        .iter()
+        .map(|(label, cols)| (label.to_string(), cols.to_vec()))
+        .collect();
+    for e in extra {
+        if !layout.iter().any(|(_, c)| c.contains(&e.as_str())) {
+            layout.push((e.clone(), vec![e.as_str()]));
+        }
+    }
+    for (label, names) in &layout {
+        let mut series = Vec::new();
+        for (j, name) in names.iter().enumerate() {
+            if *name == "setpoint" && (label.starts_with("altitude") != altitude_varies) {
+                continue;
+            }
+            // A set-point is a reference line: constant is fine, but it
+            // needs a quantity beside it.
+            let check = if *name == "setpoint" {
+                match cols.get(name) {
+                    Some(v) if v.iter().any(|x| x.is_finite()) && !series.is_empty() => Ok(()),
+                    Some(_) => Err("setpoint (no values)".to_string()),
+                    None => Err(String::new()),
+                }
+            } else {
+                usable(name)
+            };
+            if let Err(why) = check {
+                if !why.is_empty() {
+                    skipped.push(why);
+                }
+                continue;
+            }
+            let v = cols.get(name).unwrap_or(&[]);
+            for g in 0..groups {
+                let points: Vec<(f64, f64)> = (0..cols.len())
+                    .filter(|&i| group_of.get(i) == Some(&g) || groups == 1)
+                    .map(|i| ((t[i] - t0) * scale, v[i]))
+                    .collect();
+                let label = if groups > 1 {
+                    format!("{name} [{}]", group_names[g])
+                } else {
+                    name.to_string()
+                };
+                series.push(Series {
+                    label,
+                    color: PALETTE[(g * names.len() + j) % PALETTE.len()],
+                    style: if *name == "setpoint" {
+                        Style::Dashed
+                    } else {
+                        Style::Line
+                    },
+                    points,
+                });
+            }
+            drawn.push(name.to_string());
+        }
+        if !series.is_empty() {
+            panels.push(Panel {
+                y_label: label.clone(),
+                series,
+            });
+        }
+    }
+    skipped.dedup();
+    drawn.dedup();
+    LogPlot {
+        figure: Figure {
+            title: title.to_string(),
+            x_label: format!("time [{unit}]"),
+            panels,
+        },
+        rows: cols.len(),
+        drawn,
+        skipped,
+        groups,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sim_csv() -> String {
+        let mut s = String::from(
+            "time_s,soc_true_pct,soc_est_pct,kb,voltage_v,current_a,thrust_command,thrust_g,altitude_m,setpoint\n",
+        );
+        for k in 0..200 {
+            let t = f64::from(k);
+            s += &format!(
+                "{t},{},NaN,{},{},10.0,0.55,{},0.0,NaN\n",
+                100.0 - t / 10.0,
+                1.0 + t / 1000.0,
+                16.8 - t / 100.0,
+                1000.0 - t
+            );
+        }
+        s
+    }
+
+    #[test]
+    fn plots_what_a_sim_trace_has() {
+        let cols = read_log_from(sim_csv().as_bytes(), "d.csv", &[]).unwrap();
+        let p = log_figure(&cols, &[], "discharge");
+        let labels: Vec<&str> = p.figure.panels.iter().map(|p| p.y_label.as_str()).collect();
+        assert_eq!(labels, ["thrust [g]", "SOC [%]", "kb", "voltage [V]"]);
+        assert_eq!(p.rows, 200);
+        assert_eq!(p.groups, 1);
+        for s in [
+            "altitude_m (constant 0)",
+            "current_a (constant 10)",
+            "soc_est_pct (no values)",
+        ] {
+            assert!(p.skipped.iter().any(|x| x == s), "{s}: {:?}", p.skipped);
+        }
+        assert_eq!(p.figure.x_label, "time [s]");
+        let dir = tempfile::tempdir().unwrap();
+        let svg = dir.path().join("d.svg");
+        super::super::write::commit(vec![render(&p.figure, &svg).unwrap()]).unwrap();
+        let text = std::fs::read_to_string(&svg).unwrap();
+        assert!(text.starts_with("<svg") && text.contains("<polyline"));
+        let png = dir.path().join("d.png");
+        match render(&p.figure, &png) {
+            Ok(pending) => {
+                super::super::write::commit(vec![pending]).unwrap();
+                assert_eq!(&std::fs::read(&png).unwrap()[1..4], b"PNG");
+            }
+            Err(e) => assert!(e.to_string().contains("TrueType"), "{e}"),
+        }
+        assert!(render(&p.figure, &dir.path().join("d.pdf")).is_err());
+    }
+
+    #[test]
+    fn splits_monitor_rows_by_battery_and_tolerates_gaps() {
+        let text = "time_s,sysid,battery_id,soc_pct,voltage_v,kb,state\n\
+                    1000,1,0,90,16.1,1.01,OK\n\
+                    1000,2,0,80,15.9,,OK\n\
+                    1001,1,0,89.9,16.0,1.02,OK\n\
+                    1001,2,0,79.9,15.8,1.05,LOW\n";
+        let cols = read_log_from(text.as_bytes(), "m.csv", &[]).unwrap();
+        let p = log_figure(&cols, &[], "monitor");
+        assert_eq!(p.groups, 2);
+        let soc = &p.figure.panels[0];
+        assert_eq!(soc.y_label, "SOC [%]");
+        assert_eq!(soc.series.len(), 2);
+        assert_eq!(soc.series[1].label, "soc_pct [2/0]");
+        assert_eq!(soc.series[1].points, vec![(0.0, 80.0), (1.0, 79.9)]);
+        // A column asked for that the log lacks.
+        let e = read_log_from(text.as_bytes(), "m.csv", &["rpm".into()]).unwrap_err();
+        assert!(matches!(e, LogError::MissingColumn { .. }), "{e}");
+        // An extra column gets its own panel.
+        let with = "time_s,rpm\n0,1\n1,2\n";
+        let cols = read_log_from(with.as_bytes(), "r.csv", &["rpm".into()]).unwrap();
+        let p = log_figure(&cols, &["rpm".into()], "x");
+        assert_eq!(p.figure.panels[0].y_label, "rpm");
+        // No time column at all.
+        let e = read_log_from("a,b\n1,2\n".as_bytes(), "x.csv", &[]).unwrap_err();
+        assert!(e.to_string().contains("time_s"), "{e}");
+        // Text in a numeric column.
+        let e = read_log_from("time_s,kb\n0,high\n".as_bytes(), "x.csv", &[]).unwrap_err();
+        assert!(
+            matches!(
+                e,
+                LogError::NotANumber {
+                    line: 2,
+                    column_no: 2,
+                    ..
+                }
+            ),
+            "{e}"
+        );
+    }
+}
