@@ -39,6 +39,19 @@ use crate::units::Seconds;
 pub trait Plant: Send {
     /// Advances the world by `dt` s with the motors at `throttle`.
     fn step(&mut self, dt: f64, throttle: f64) -> AutopilotSensors;
+
+    /// After each world step, before the autopilot's: a scenario acts on
+    /// the autopilot here (arms it, changes mode, moves the target), as
+    /// the lockstep runs do at the same point of the step.
+    fn drive(&mut self, _now: Seconds, _core: &mut AutopilotCore) {}
+
+    /// After the autopilot's step, with the throttle it commands.
+    fn observe(&mut self, _now: Seconds, _core: &AutopilotCore, _throttle: f64) {}
+
+    /// Whether the run is over; the endpoint then stops by itself.
+    fn finished(&self) -> bool {
+        false
+    }
 }
 
 const G: f64 = 9.80665;
@@ -145,8 +158,8 @@ pub enum Listen {
     /// A bound TCP listener: one client at a time; when it leaves, the next
     /// is accepted.
     Tcp(std::net::TcpListener),
-    /// Any other rust-mavlink connection string (`udpout:`, `tcpout:`,
-    /// `serial:`), opened with `connect_async` and reopened with back-off
+    /// Any other connection string (`udpout:`, `tcpout:`, `serial:`),
+    /// opened by the daemon's own link layer and reopened with back-off
     /// when it fails.
     Connect(String),
 }
@@ -205,6 +218,9 @@ pub struct EndpointConfig {
     /// Messages buffered each way between the link and the physics.
     /// Default 1024.
     pub queue_len: usize,
+    /// The wall-clock instant simulated time 0 stands for (default: when
+    /// [`Endpoint::run`] starts), so a companion's clock can share it.
+    pub origin: Option<std::time::Instant>,
 }
 
 impl Default for EndpointConfig {
@@ -213,6 +229,7 @@ impl Default for EndpointConfig {
             physics_hz: 200.0,
             speedup: 1.0,
             queue_len: 1024,
+            origin: None,
         }
     }
 }
@@ -269,6 +286,8 @@ pub struct Finished<P> {
     pub sim_time: Seconds,
     /// Outgoing messages dropped because the link was slow or absent.
     pub dropped: u64,
+    /// Simulated time lost because the host could not keep up.
+    pub lag: Seconds,
 }
 
 /// The fake autopilot and its world, ready to run on a link.
@@ -347,7 +366,7 @@ impl<P: Plant> Endpoint<P> {
         let tick = Duration::from_secs_f64((dt / config.speedup).max(0.001));
         let mut ticker = tokio::time::interval(tick);
         ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
-        let start = Instant::now();
+        let start = config.origin.map_or_else(Instant::now, Instant::from_std);
         // Wall time lost to overload, so simulated time lags rather than
         // bursts when the host catches up.
         let mut lag = 0.0;
@@ -382,13 +401,18 @@ impl<P: Plant> Endpoint<P> {
                         steps += 1;
                         sim_t = steps as f64 * dt;
                         let sensors = plant.step(dt, throttle);
+                        plant.drive(Seconds(sim_t), &mut core);
                         throttle = core.step(Seconds(sim_t), dt, &sensors);
+                        plant.observe(Seconds(sim_t), &core, throttle);
                         for m in core.telemetry(Seconds(sim_t)) {
                             sender.send(m);
                         }
                         n += 1;
                     }
                     status.send_replace(core.status());
+                    if plant.finished() {
+                        break;
+                    }
                 }
                 Some((h, m)) = in_rx.recv() => {
                     for reply in core.handle(Seconds(sim_t), &h, &m) {
@@ -412,6 +436,7 @@ impl<P: Plant> Endpoint<P> {
             plant,
             sim_time: Seconds(sim_t),
             dropped: sender.dropped,
+            lag: Seconds(lag),
         })
     }
 }
@@ -443,7 +468,6 @@ impl Sender {
 enum Source {
     Udp(Option<std::net::UdpSocket>),
     Tcp(tokio::net::TcpListener),
-    Connect(String),
 }
 
 type Connection = mavlink::AsyncConnection<MavMessage>;
@@ -467,7 +491,6 @@ impl Source {
                     .connect_async::<MavMessage>()
                     .await?
             }
-            Self::Connect(address) => mavlink::connect_async::<MavMessage>(address).await?,
         };
         Ok(Some(conn))
     }
@@ -506,7 +529,7 @@ async fn link_task(
                 }
             }
         }
-        Listen::Connect(s) => Source::Connect(s),
+        Listen::Connect(s) => return relay_via_link(s, inbound, outbound).await,
     };
     let mut backoff = Duration::from_millis(250);
     loop {
@@ -573,6 +596,53 @@ async fn link_task(
             Ended::Lost(why) => tracing::info!("MAVLink link lost ({why}); reopening"),
         }
     }
+}
+
+/// The outgoing endpoints (`udpout:`, `tcpout:`, `serial:`) run on the
+/// daemon's own link layer: it reopens a lost serial device or TCP peer
+/// with back-off instead of spinning on EIO as rust-mavlink's connection
+/// does. Its frames are MAVLink 2, as the daemon's are.
+async fn relay_via_link(
+    spec: String,
+    inbound: mpsc::Sender<Frame>,
+    mut outbound: mpsc::Receiver<Frame>,
+) {
+    let spec: crate::link::endpoint::EndpointSpec = match spec.parse() {
+        Ok(s) => s,
+        Err(e) => {
+            tracing::error!("fake autopilot endpoint {spec:?}: {e}");
+            discard(&mut outbound).await;
+            return;
+        }
+    };
+    let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
+    let (mut link, supervisor) = crate::link::endpoint::Link::spawn(
+        vec![spec],
+        crate::link::endpoint::LinkOptions::default(),
+        async move {
+            let _ = stop_rx.await;
+        },
+    );
+    loop {
+        tokio::select! {
+            got = link.recv() => match got {
+                Some(r) => {
+                    if inbound.send((r.header, r.msg)).await.is_err() {
+                        break;
+                    }
+                }
+                None => break,
+            },
+            out = outbound.recv() => match out {
+                Some((h, m)) => {
+                    link.send(&h, &m);
+                }
+                None => break,
+            },
+        }
+    }
+    let _ = stop_tx.send(());
+    let _ = supervisor.await;
 }
 
 /// Drains `rx` until it closes.
