@@ -4,8 +4,11 @@
 
 use crate::battery::profile::Profile;
 
-/// Below this SOC the fitted capacitances (eqs. 1–2) turn negative, so every
-/// parameter is evaluated at SOC ≥ 2 %.
+/// Below this SOC the fitted capacitances (eqs. 1–2) turn negative, so the
+/// resistances and capacitances are evaluated at SOC ≥ 2 %. E0 (eq. 6) is
+/// evaluated down to 0 %: its exponential term is the LiPo's collapse at
+/// the end of the pack (2.75 V per cell at 0 %), without which a discharge
+/// would never reach the 3.0 V per cell cutoff.
 pub const MIN_PARAM_SOC: f64 = 0.02;
 
 /// How a real pack differs from its profile (simulation truth), or no
@@ -111,12 +114,18 @@ impl PackModel {
         self.cc
     }
 
-    /// The elements at `soc` (a fraction, clamped to [2 %, 100 %]).
+    /// The elements at `soc` (a fraction): E0 at `soc` clamped to
+    /// [0, 100 %], the rest at [2 %, 100 %] (see [`MIN_PARAM_SOC`]).
     pub fn elements(&self, soc: f64) -> Elements {
         let x = if soc.is_nan() {
             MIN_PARAM_SOC
         } else {
             soc.clamp(MIN_PARAM_SOC, 1.0)
+        };
+        let xe = if soc.is_nan() {
+            MIN_PARAM_SOC
+        } else {
+            soc.clamp(0.0, 1.0)
         };
         let k = |i: usize| self.k[i - 1];
         let cts = -k(4) * (-k(1) * x).exp() + k(3); // eq. 1
@@ -124,8 +133,8 @@ impl PackModel {
         let rs = k(7) * (-k(8) * x).exp() + k(9); // eq. 3
         let rts = k(10) * (-k(11) * x).exp() + k(12); // eq. 4
         let rtl = k(13) * (-k(14) * x).exp() + k(15); // eq. 5
-        let e0 =
-            -k(16) * (-k(17) * x).exp() + k(18) + k(19) * x - k(20) * x * x + k(21) * x * x * x; // eq. 6
+        let e0 = -k(16) * (-k(17) * xe).exp() + k(18) + k(19) * xe - k(20) * xe * xe
+            + k(21) * xe * xe * xe; // eq. 6
         Elements {
             e0: (e0 + self.ocv_raise_v + self.ocv_offset_per_cell_v) * self.cells,
             rs: rs * self.r_factor,
@@ -202,12 +211,18 @@ mod tests {
     fn ocv_of_the_4s_pack() {
         let (_, m) = zippy();
         // 100 %: 4 x 4.20 V. 50 %: 4 x (3.685 + 0.0971 + 0.1078 - 0.02945 +
-        // 0.0400125). 10 %: the exponential knee. 0 %: clamped to 2 %.
+        // 0.0400125). 10 %: the exponential knee. 2 %: 13.0976 V; 0 %: the
+        // collapse, 4 x (3.685 + 0.0971 - 1.031) V.
         assert!((m.elements(1.0).e0 - 16.80).abs() < 1e-3);
         assert!((m.elements(0.5).e0 - 15.6018).abs() < 1e-3);
         assert!((m.elements(0.1).e0 - 15.0867).abs() < 1e-3);
-        assert!((m.elements(0.0).e0 - 13.0976).abs() < 1e-3);
-        assert_eq!(m.elements(0.0), m.elements(0.02));
+        assert!((m.elements(0.02).e0 - 13.0976).abs() < 1e-3);
+        assert!((m.elements(0.0).e0 - 11.0044).abs() < 1e-3);
+        assert_eq!(m.elements(-0.5).e0, m.elements(0.0).e0);
+        // Below 2 % only E0 moves: the fitted capacitances would turn
+        // negative.
+        let (lo, at) = (m.elements(0.0), m.elements(0.02));
+        assert_eq!((lo.rs, lo.cts, lo.ctl), (at.rs, at.cts, at.ctl));
     }
 
     #[test]

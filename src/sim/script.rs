@@ -201,7 +201,10 @@ impl Script {
         if reported.soc_pct.is_finite() && t >= REST_BEFORE_S {
             self.soc.add(reported.soc_pct - state.soc_pct);
         }
-        if self.trace_interval_s > 0.0 && t + 1e-12 >= self.next_trace {
+        // The end is decided first so that the row that ends the run (a
+        // discharge's first loaded row below the cutoff) is always logged.
+        self.check_end(t, state);
+        if self.trace_interval_s > 0.0 && (t + 1e-12 >= self.next_trace || self.done) {
             self.next_trace += self.trace_interval_s;
             let setpoint = match self.scenario {
                 ScenarioKind::Hover => {
@@ -227,7 +230,6 @@ impl Script {
                 setpoint,
             });
         }
-        self.check_end(t, state);
     }
 
     /// The fraction of the run done (0..1, by discharge towards the end
