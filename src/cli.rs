@@ -135,6 +135,10 @@ pub struct SimArgs {
     /// Cut the scenario short after M simulated minutes.
     #[arg(long, value_name = "M")]
     pub duration_min: Option<f64>,
+    /// The square scenario's load-on time and rest time, each, s (the
+    /// paper's minute; shorter for a small pack, so it gets enough rests).
+    #[arg(long, value_name = "S", default_value_t = 60.0)]
+    pub pulse_s: f64,
     /// The pack exactly as its profile, and sensors without gain or offset
     /// errors.
     #[arg(long)]
@@ -747,6 +751,13 @@ fn sim_scenario(args: &SimArgs) -> ExitCode {
         eprintln!("socpilot: sim: --duration-min must be positive, got {d}");
         return ExitCode::from(2);
     }
+    if !(args.pulse_s.is_finite() && (1.0..=3600.0).contains(&args.pulse_s)) {
+        eprintln!(
+            "socpilot: sim: --pulse-s must be between 1 and 3600, got {}",
+            args.pulse_s
+        );
+        return ExitCode::from(2);
+    }
     let modes: Vec<SimMode> = match args.mode {
         Some(m) => vec![m],
         None => SimMode::for_scenario(args.scenario).to_vec(),
@@ -760,6 +771,7 @@ fn sim_scenario(args: &SimArgs) -> ExitCode {
         }
         opts.world.ideal = args.ideal;
         opts.max_duration_s = args.duration_min.map(|m| m * 60.0);
+        opts.pulse_s = args.pulse_s;
         if args.csv.is_none() && args.plot.is_none() {
             opts.trace_interval_s = 0.0;
         }

@@ -134,6 +134,10 @@ pub struct CapacityArgs {
     /// Write the base profile with the measured capacity here.
     #[arg(short = 'o', long = "output", value_name = "FILE")]
     pub output: Option<PathBuf>,
+    /// Draw the voltage against the charge drawn, with the cutoff and the
+    /// end of the pack (.svg or .png).
+    #[arg(long, value_name = "FILE")]
+    pub plot: Option<PathBuf>,
 }
 
 /// `socpilot plot` options.
@@ -605,6 +609,7 @@ fn ocv(a: &OcvArgs) -> Result<String, CalibrateError> {
 fn capacity_cmd(a: &CapacityArgs) -> Result<String, CalibrateError> {
     check_common(&a.log)?;
     check_positive("--min-current-a", Some(a.min_current_a))?;
+    check_outputs(a.output.as_deref(), a.plot.as_deref())?;
     let base = resolve_base(Some(&a.log.base))?;
     let samples = Samples::read_path(&a.log.log, false)?;
     let opts = CapacityOptions {
@@ -664,6 +669,12 @@ fn capacity_cmd(a: &CapacityArgs) -> Result<String, CalibrateError> {
             o.display(),
             spec.capacity_mah
         );
+    }
+    if let Some(p) = &a.plot {
+        let title = format!("calibrate capacity: {name} (base {})", base.name());
+        let fig = plot::capacity_figure(&samples, &r, a.log.start_soc, opts.cutoff_v, &title);
+        pending.push(plot::render(&fig, p)?);
+        let _ = writeln!(out, "plot: {}", p.display());
     }
     commit(pending)?;
     Ok(out)

@@ -134,7 +134,7 @@ pub fn render(fig: &Figure, dest: &Path) -> Result<Pending, CalibrateError> {
         let mut text = String::new();
         {
             let root = SVGBackend::with_string(&mut text, size).into_drawing_area();
-            draw(&root, fig, font.is_ok()).map_err(draw_err)?;
+            draw(&root, fig, font.is_ok(), 2).map_err(draw_err)?;
             root.present().map_err(|e| draw_err(e.to_string()))?;
         }
         Pending::with_text(dest, &text)
@@ -151,7 +151,10 @@ pub fn render(fig: &Figure, dest: &Path) -> Result<Pending, CalibrateError> {
         let pending = Pending::new(dest)?;
         {
             let root = BitMapBackend::new(pending.temp_path(), size).into_drawing_area();
-            draw(&root, fig, true).map_err(draw_err)?;
+            // One pixel: plotters draws wider bitmap lines as polygons
+            // with unlimited miter joins, which spike at a square wave's
+            // reversals (SVG viewers limit the miter themselves).
+            draw(&root, fig, true, 1).map_err(draw_err)?;
             root.present().map_err(|e| draw_err(e.to_string()))?;
         }
         Ok(pending)
@@ -173,6 +176,7 @@ fn draw<DB: DrawingBackend>(
     root: &DrawingArea<DB, Shift>,
     fig: &Figure,
     text: bool,
+    width: u32,
 ) -> Result<(), String> {
     root.fill(&WHITE).map_err(|e| e.to_string())?;
     let root = if text {
@@ -218,21 +222,14 @@ fn draw<DB: DrawingBackend>(
         mesh.draw().map_err(|e| e.to_string())?;
         let legend = text && panel.series.len() <= 12;
         for s in &panel.series {
-            let stride = (s.points.len() / 4000).max(1);
-            let pts: Vec<(f64, f64)> = s
-                .points
-                .iter()
-                .step_by(stride)
-                .copied()
-                .filter(|p| p.0.is_finite() && p.1.is_finite())
-                .collect();
+            let pts = decimate(&s.points, MAX_POINTS);
             let color = s.color;
             let drawn = match s.style {
                 Style::Line => chart
-                    .draw_series(LineSeries::new(pts, color.stroke_width(2)))
+                    .draw_series(LineSeries::new(pts, color.stroke_width(width)))
                     .map_err(|e| e.to_string())?,
                 Style::Dashed => chart
-                    .draw_series(DashedLineSeries::new(pts, 8, 6, color.stroke_width(2)))
+                    .draw_series(DashedLineSeries::new(pts, 8, 6, color.stroke_width(width)))
                     .map_err(|e| e.to_string())?,
                 Style::Dots(r) => chart
                     .draw_series(pts.into_iter().map(|p| Circle::new(p, r, color.filled())))
@@ -254,6 +251,35 @@ fn draw<DB: DrawingBackend>(
         }
     }
     Ok(())
+}
+
+/// Most points drawn per series (a figure stays a few hundred kB).
+const MAX_POINTS: usize = 4000;
+
+/// The finite points of `points`, at most about `max`: each run of
+/// consecutive points is replaced by its lowest and highest in order, so a
+/// square wave keeps its envelope (striding would alias it).
+pub fn decimate(points: &[(f64, f64)], max: usize) -> Vec<(f64, f64)> {
+    let finite = points.iter().filter(|p| p.0.is_finite() && p.1.is_finite());
+    let n = finite.clone().count();
+    if n <= max {
+        return finite.copied().collect();
+    }
+    let per = n.div_ceil((max / 2).max(1));
+    let all: Vec<(f64, f64)> = finite.copied().collect();
+    let mut out = Vec::with_capacity(2 * n.div_ceil(per));
+    for chunk in all.chunks(per) {
+        let lo = chunk.iter().enumerate().min_by(|a, b| a.1.1.total_cmp(&b.1.1));
+        let hi = chunk.iter().enumerate().max_by(|a, b| a.1.1.total_cmp(&b.1.1));
+        if let (Some((i, &a)), Some((j, &b))) = (lo, hi) {
+            match i.cmp(&j) {
+                std::cmp::Ordering::Less => out.extend([a, b]),
+                std::cmp::Ordering::Greater => out.extend([b, a]),
+                std::cmp::Ordering::Equal => out.push(a),
+            }
+        }
+    }
+    out
 }
 
 /// A SOC grid for drawing profile curves.
@@ -379,6 +405,77 @@ pub fn ocv_figure(fit: &OcvFit, base: &Profile, title: &str) -> Figure {
                     color: GREEN,
                     style: Style::Line,
                     points: grid(|x| 1000.0 * (table(x) - base.ocv.eval(x)) / cells),
+                }],
+            },
+        ],
+    }
+}
+
+/// `calibrate capacity --plot`: the loaded voltage and the current against
+/// the charge drawn, with the cutoff, the end of the pack, and the rated
+/// capacity (scaled to the log's start SOC) for comparison.
+pub fn capacity_figure(
+    s: &super::log::Samples,
+    r: &super::capacity::CapacityReport,
+    start_soc_pct: f64,
+    cutoff_v: f64,
+    title: &str,
+) -> Figure {
+    let q = super::capacity::charge_drawn_c(s);
+    let mah = |c: f64| c / 3.6;
+    let voltage: Vec<(f64, f64)> = q.iter().zip(&s.voltage_v).map(|(&c, &v)| (mah(c), v)).collect();
+    let current: Vec<(f64, f64)> = q.iter().zip(&s.current_a).map(|(&c, &a)| (mah(c), a)).collect();
+    let (v_lo, v_hi) = s
+        .voltage_v
+        .iter()
+        .fold((f64::MAX, f64::MIN), |(lo, hi), &v| (lo.min(v), hi.max(v)));
+    let x_end = mah(q.last().copied().unwrap_or(0.0)).max(mah(r.end.charge_c));
+    let rated_here = mah(r.rated_c) * start_soc_pct / 100.0;
+    let vertical = |x: f64| vec![(x, v_lo.min(cutoff_v)), (x, v_hi)];
+    Figure {
+        title: title.to_string(),
+        x_label: "charge drawn [mAh]".into(),
+        panels: vec![
+            Panel {
+                y_label: "voltage [V]".into(),
+                series: vec![
+                    Series {
+                        label: "logged voltage".into(),
+                        color: BLUE,
+                        style: Style::Line,
+                        points: voltage,
+                    },
+                    Series {
+                        label: format!("cutoff {cutoff_v:.2} V"),
+                        color: RED,
+                        style: Style::Dashed,
+                        points: vec![(0.0, cutoff_v), (x_end.max(rated_here), cutoff_v)],
+                    },
+                    Series {
+                        label: format!(
+                            "end of pack: {:.0} mAh drawn (state of health {:.1} %)",
+                            mah(r.end.charge_c),
+                            r.state_of_health_pct
+                        ),
+                        color: GREEN,
+                        style: Style::Line,
+                        points: vertical(mah(r.end.charge_c)),
+                    },
+                    Series {
+                        label: format!("rated: {rated_here:.0} mAh from {start_soc_pct} % SOC"),
+                        color: GREY,
+                        style: Style::Dashed,
+                        points: vertical(rated_here),
+                    },
+                ],
+            },
+            Panel {
+                y_label: "current [A]".into(),
+                series: vec![Series {
+                    label: format!("current (mean {:.2} A)", r.mean_current_a),
+                    color: ORANGE,
+                    style: Style::Line,
+                    points: current,
                 }],
             },
         ],

@@ -42,8 +42,8 @@ pub enum ScenarioKind {
     /// Constant 55 % throttle until the loaded voltage falls below 3.0 V
     /// per cell (the characterisation run; its CSV feeds calibration).
     Discharge,
-    /// 1 min at 50 % throttle, 1 min off, until the loaded voltage falls
-    /// below 3.25 V per cell (the OCV mapping run).
+    /// 1 min at 50 % throttle, 1 min off (`--pulse-s`), until the loaded
+    /// voltage falls below 3.25 V per cell (the OCV mapping run).
     Square,
 }
 
@@ -132,6 +132,9 @@ pub struct RunOptions {
     pub physics_hz: f64,
     /// Interval of the logged time series (0: none).
     pub trace_interval_s: f64,
+    /// The square scenario's load-on and rest time, each (the paper's
+    /// minute; a small pack needs shorter pulses for enough rests).
+    pub pulse_s: f64,
 }
 
 impl RunOptions {
@@ -166,6 +169,7 @@ impl RunOptions {
             max_duration_s: None,
             physics_hz: 512.0,
             trace_interval_s: 0.1,
+            pulse_s: 60.0,
         }
     }
 }

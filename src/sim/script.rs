@@ -44,6 +44,7 @@ pub struct Script {
     mode: SimMode,
     max_duration_s: Option<f64>,
     trace_interval_s: f64,
+    pulse_s: f64,
     cells: f64,
     start_soc_pct: f64,
     battery: String,
@@ -72,6 +73,7 @@ impl Script {
             mode: opts.mode,
             max_duration_s: opts.max_duration_s,
             trace_interval_s: opts.trace_interval_s,
+            pulse_s: opts.pulse_s,
             cells: f64::from(profile.cells()),
             start_soc_pct: opts.world.start_soc_pct,
             battery: format!("{} x{}", profile.name(), profile.spec.packs_parallel),
@@ -163,7 +165,7 @@ impl Script {
                     if !core.armed() {
                         let _ = core.arm(now);
                     }
-                    let on = (((t - REST_BEFORE_S) / 60.0).floor() as i64) % 2 == 0;
+                    let on = (((t - REST_BEFORE_S) / self.pulse_s).floor() as i64) % 2 == 0;
                     core.set_pilot_throttle(if on { self.pilot_throttle } else { 0.0 });
                 }
             }
