@@ -13,7 +13,7 @@ use crate::battery::profile::Profile;
 
 use super::capacity::{self, CapacityOptions};
 use super::discharge::{
-    CapacitySource, DischargeOptions, FLOWN_FROM_PCT, FULL_WINDOW_S, Normalise, fit_discharge,
+    CapacitySource, DischargeOptions, FLOWN_FROM_PCT, FULL_WINDOW_S, FULL_WINDOW_SOC_PCT, Normalise, fit_discharge,
 };
 use super::log::Samples;
 use super::ocv::{OcvOptions, fit_ocv};
@@ -405,7 +405,9 @@ fn discharge(a: &DischargeArgs) -> Result<String, CalibrateError> {
         "kb = T_full / T(SOC), T_full = {:.1} g ({}; the spline at 100 %: {:.1} g)",
         fit.thrust_full_g,
         match fit.normalised {
-            Normalise::Start => format!("mean of the first {FULL_WINDOW_S} s under load"),
+            Normalise::Start => format!(
+                "mean of the first {FULL_WINDOW_S} s or {FULL_WINDOW_SOC_PCT} % SOC under load"
+            ),
             Normalise::Spline => "the spline at 100 %".to_string(),
         },
         fit.spline_full_g

@@ -45,8 +45,9 @@ pub struct DischargeOptions {
 /// The thrust kb normalises to.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum Normalise {
-    /// The mean thrust over the first [`FULL_WINDOW_S`] under load, when
-    /// the log starts on a full pack (else as `Spline`).
+    /// The mean thrust over the first [`FULL_WINDOW_S`] under load (or the
+    /// first [`FULL_WINDOW_SOC_PCT`] of SOC, if sooner), when the log starts
+    /// on a full pack (else as `Spline`).
     Start,
     /// The spline's value at 100 % SOC.
     Spline,
@@ -58,6 +59,11 @@ pub const FLOWN_FROM_PCT: f64 = 10.0;
 
 /// How long the full pack's thrust is averaged for [`Normalise::Start`], s.
 pub const FULL_WINDOW_S: f64 = 5.0;
+
+/// The most SOC the full pack's thrust is averaged over, %: a small pack
+/// at a high C rate drains percents in [`FULL_WINDOW_S`], and its thrust
+/// falls with them.
+pub const FULL_WINDOW_SOC_PCT: f64 = 0.25;
 
 impl DischargeOptions {
     /// The paper's fit on a pack of `rated_c` coulombs with `cutoff_v`.
@@ -310,7 +316,10 @@ pub fn fit_discharge(s: &Samples, opts: &DischargeOptions) -> Result<DischargeFi
     let spline_full_g = mono[GRID];
     let start_window: Vec<f64> = rows
         .iter()
-        .take_while(|&&i| s.time_s[i] - s.time_s[rows[0]] <= FULL_WINDOW_S)
+        .take_while(|&&i| {
+            s.time_s[i] - s.time_s[rows[0]] <= FULL_WINDOW_S
+                && soc[rows[0]] - soc[i] <= FULL_WINDOW_SOC_PCT
+        })
         .map(|&i| thrust[i])
         .collect();
     let (thrust_full_g, normalised) =
@@ -326,9 +335,20 @@ pub fn fit_discharge(s: &Samples, opts: &DischargeOptions) -> Result<DischargeFi
         .map(|(&x, &t)| (x, thrust_full_g / t))
         .collect();
     let (kx, ky): (Vec<f64>, Vec<f64>) = kb_curve.iter().copied().unzip();
-    let (kb, kb_rms, kb_tied) =
-        fit::fit_piecewise_linear_nonincreasing(&kx, &ky, 0.0, 100.0, &opts.kb_knots)
-            .map_err(fit_err)?;
+    // What a wrong kb costs is the thrust it gets wrong, T·kb_pwl/T_full − 1
+    // = kb_pwl/kb − 1: least squares in that relative error weighs each
+    // point by 1/kb², so the steep knee below 10 % (kb up to 2) pulls the
+    // flown segments less than a plain fit lets it.
+    let weights: Vec<f64> = ky.iter().map(|k| 1.0 / (k * k)).collect();
+    let (kb, kb_rms, kb_tied) = fit::fit_piecewise_linear_nonincreasing(
+        &kx,
+        &ky,
+        Some(&weights),
+        0.0,
+        100.0,
+        &opts.kb_knots,
+    )
+    .map_err(fit_err)?;
     let held = |from: f64| {
         fit::rms(
             grid.iter()

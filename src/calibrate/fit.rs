@@ -212,7 +212,7 @@ pub fn fit_piecewise_linear(
     hi: f64,
     interior: &[f64],
 ) -> Result<(PiecewiseLinear, f64), FitError> {
-    let (knots, ata, aty) = pwl_normal_equations(xs, ys, lo, hi, interior)?;
+    let (knots, ata, aty) = pwl_normal_equations(xs, ys, None, lo, hi, interior)?;
     let values = solve_spd(ata, aty)?;
     let pwl = PiecewiseLinear { knots, values };
     let rms = rms(xs.iter().zip(ys).map(|(&x, &y)| y - pwl.eval(x)));
@@ -223,16 +223,18 @@ pub fn fit_piecewise_linear(
 /// increase (kb against SOC): where the free fit rises between neighbouring
 /// knots, the pair with the largest rise is tied to one value and the
 /// problem solved again, until no rise is left (an active-set search in the
-/// manner of pool-adjacent-violators). Returns the fit, its RMS residual and
-/// the knots tied to a neighbour.
+/// manner of pool-adjacent-violators). `weights` (one per point; `None`:
+/// all 1) weigh the squared residuals. Returns the fit, its unweighted RMS
+/// residual and the knots tied to a neighbour.
 pub fn fit_piecewise_linear_nonincreasing(
     xs: &[f64],
     ys: &[f64],
+    weights: Option<&[f64]>,
     lo: f64,
     hi: f64,
     interior: &[f64],
 ) -> Result<(PiecewiseLinear, f64, Vec<f64>), FitError> {
-    let (knots, ata, aty) = pwl_normal_equations(xs, ys, lo, hi, interior)?;
+    let (knots, ata, aty) = pwl_normal_equations(xs, ys, weights, lo, hi, interior)?;
     let m = knots.len();
     // group[i]: the tied block of knot i (blocks are contiguous).
     let mut group: Vec<usize> = (0..m).collect();
@@ -280,6 +282,7 @@ pub fn fit_piecewise_linear_nonincreasing(
 fn pwl_normal_equations(
     xs: &[f64],
     ys: &[f64],
+    weights: Option<&[f64]>,
     lo: f64,
     hi: f64,
     interior: &[f64],
@@ -292,7 +295,8 @@ fn pwl_normal_equations(
     let m = knots.len();
     let mut ata = DMatrix::<f64>::zeros(m, m);
     let mut aty = DVector::<f64>::zeros(m);
-    for (&x, &y) in xs.iter().zip(ys) {
+    for (k, (&x, &y)) in xs.iter().zip(ys).enumerate() {
+        let wk = weights.map_or(1.0, |w| w[k]);
         let x = x.clamp(lo, hi);
         let j = match knots.partition_point(|&k| k <= x) {
             0 => 0,
@@ -302,9 +306,9 @@ fn pwl_normal_equations(
         let t = (x - knots[j]) / (knots[j + 1] - knots[j]);
         let w = [(j, 1.0 - t), (j + 1, t)];
         for &(r, wr) in &w {
-            aty[r] += wr * y;
+            aty[r] += wk * wr * y;
             for &(c, wc) in &w {
-                ata[(r, c)] += wr * wc;
+                ata[(r, c)] += wk * wr * wc;
             }
         }
     }
@@ -460,7 +464,7 @@ mod tests {
             free.values
         );
         let (mono, rms, tied) =
-            fit_piecewise_linear_nonincreasing(&xs, &ys, 0.0, 100.0, &interior).unwrap();
+            fit_piecewise_linear_nonincreasing(&xs, &ys, None, 0.0, 100.0, &interior).unwrap();
         assert!(mono.values.windows(2).all(|w| w[1] <= w[0]), "{:?}", mono.values);
         assert!(rms >= free_rms && rms < 0.05, "{rms} vs {free_rms}");
         assert!(!tied.is_empty());
@@ -468,7 +472,7 @@ mod tests {
         let line: Vec<f64> = xs.iter().map(|x| 2.0 - 0.01 * x).collect();
         let (a, _) = fit_piecewise_linear(&xs, &line, 0.0, 100.0, &[10.0, 50.0]).unwrap();
         let (b, _, t) =
-            fit_piecewise_linear_nonincreasing(&xs, &line, 0.0, 100.0, &[10.0, 50.0]).unwrap();
+            fit_piecewise_linear_nonincreasing(&xs, &line, None, 0.0, 100.0, &[10.0, 50.0]).unwrap();
         assert_eq!(a, b);
         assert!(t.is_empty());
     }
