@@ -150,7 +150,9 @@ mod tests {
     /// and crosses 12 V after `end_s` seconds.
     fn linear_discharge(amps: f64, end_s: f64) -> Samples {
         let n = 2000;
-        let t: Vec<f64> = (0..n).map(|i| f64::from(i) * end_s * 1.2 / 2000.0).collect();
+        let t: Vec<f64> = (0..n)
+            .map(|i| f64::from(i) * end_s * 1.2 / 2000.0)
+            .collect();
         Samples {
             path: "x.csv".into(),
             current_a: t.iter().map(|_| amps).collect(),

@@ -11,15 +11,16 @@ use clap::Subcommand;
 
 use crate::battery::profile::Profile;
 
+use super::CalibrateError;
 use super::capacity::{self, CapacityOptions};
 use super::discharge::{
-    CapacitySource, DischargeOptions, FLOWN_FROM_PCT, FULL_WINDOW_S, FULL_WINDOW_SOC_PCT, Normalise, fit_discharge,
+    CapacitySource, DischargeOptions, FLOWN_FROM_PCT, FULL_WINDOW_S, FULL_WINDOW_SOC_PCT,
+    Normalise, fit_discharge,
 };
 use super::log::Samples;
 use super::ocv::{OcvOptions, fit_ocv};
 use super::plot::{self, check_extension};
 use super::write::{self, Pending, commit, resolve_base};
-use super::CalibrateError;
 
 /// `socpilot calibrate` subcommands.
 #[derive(Debug, Subcommand)]
@@ -67,10 +68,20 @@ pub struct DischargeArgs {
     #[arg(long, value_name = "C")]
     pub capacity_mah: Option<f64>,
     /// Interior knots of the piecewise-linear kb, % (Table 2's segments).
-    #[arg(long, value_name = "K,K,…", value_delimiter = ',', default_value = "10,50,90")]
+    #[arg(
+        long,
+        value_name = "K,K,…",
+        value_delimiter = ',',
+        default_value = "10,50,90"
+    )]
     pub knots: Vec<f64>,
     /// Interior knots of the thrust B-spline, % (Table 1's).
-    #[arg(long, value_name = "K,K,…", value_delimiter = ',', default_value = "10,90")]
+    #[arg(
+        long,
+        value_name = "K,K,…",
+        value_delimiter = ',',
+        default_value = "10,90"
+    )]
     pub spline_knots: Vec<f64>,
     /// What kb = 1 is: `start`, the thrust of the first seconds under load
     /// on the full pack (what a controller is tuned on), or `spline`, the
@@ -223,7 +234,9 @@ fn check_positive(flag: &str, v: Option<f64>) -> Result<(), CalibrateError> {
 }
 
 fn check_knots(flag: &str, knots: &[f64]) -> Result<(), CalibrateError> {
-    let ok = knots.iter().all(|k| k.is_finite() && *k > 0.0 && *k < 100.0)
+    let ok = knots
+        .iter()
+        .all(|k| k.is_finite() && *k > 0.0 && *k < 100.0)
         && knots.windows(2).all(|w| w[1] > w[0]);
     if ok {
         Ok(())
@@ -250,15 +263,20 @@ fn check_outputs(output: Option<&Path>, plot: Option<&Path>) -> Result<(), Calib
 }
 
 fn log_name(path: &Path) -> String {
-    path.file_name()
-        .map_or_else(|| path.display().to_string(), |n| n.to_string_lossy().into())
+    path.file_name().map_or_else(
+        || path.display().to_string(),
+        |n| n.to_string_lossy().into(),
+    )
 }
 
 fn cutoff_v(a: &LogArgs, base: &Profile) -> f64 {
     a.cutoff_v_per_cell.unwrap_or(base.spec.cell_v_min) * f64::from(base.cells())
 }
 
-fn renamed(base: &Profile, name: Option<&str>) -> Result<crate::battery::profile::ProfileSpec, CalibrateError> {
+fn renamed(
+    base: &Profile,
+    name: Option<&str>,
+) -> Result<crate::battery::profile::ProfileSpec, CalibrateError> {
     let mut spec = base.spec.clone();
     if let Some(n) = name {
         if n.trim().is_empty() {
@@ -297,12 +315,10 @@ fn discharge(a: &DischargeArgs) -> Result<String, CalibrateError> {
     };
     let fit = fit_discharge(&samples, &opts)?;
     let name = log_name(&a.log.log);
-    let throttle = a.throttle.or(fit.throttle).or_else(|| {
-        base.spec
-            .thrust_curve
-            .as_ref()
-            .map(|c| c.throttle)
-    });
+    let throttle = a
+        .throttle
+        .or(fit.throttle)
+        .or_else(|| base.spec.thrust_curve.as_ref().map(|c| c.throttle));
     let mut notes = Vec::new();
     let mut curve_throttle = throttle;
     if fit.thrust.spline.coefficients().iter().any(|&c| c <= 0.0) {
@@ -412,7 +428,10 @@ fn discharge(a: &DischargeArgs) -> Result<String, CalibrateError> {
         },
         fit.spline_full_g
     );
-    let _ = writeln!(out, "kb segments (Table 2 form: kb = alpha·SOC + K, continuous):");
+    let _ = writeln!(
+        out,
+        "kb segments (Table 2 form: kb = alpha·SOC + K, continuous):"
+    );
     let _ = writeln!(out, "  segment  SOC from  SOC to      alpha        K");
     for (i, (from, to, alpha, k)) in fit.kb.segments().iter().enumerate() {
         let _ = writeln!(
@@ -462,7 +481,10 @@ fn discharge(a: &DischargeArgs) -> Result<String, CalibrateError> {
     }
     if let Some(p) = &a.plot {
         let title = format!("calibrate discharge: {name} (base {})", base.name());
-        pending.push(plot::render(&plot::discharge_figure(&fit, &base, &title), p)?);
+        pending.push(plot::render(
+            &plot::discharge_figure(&fit, &base, &title),
+            p,
+        )?);
     }
     describe_outputs(&mut out, &pending, &new_spec.name);
     commit(pending)?;
@@ -504,7 +526,8 @@ fn ocv(a: &OcvArgs) -> Result<String, CalibrateError> {
         min_rest_s: a.min_rest_s,
         average_s: 1.0,
     };
-    let circuit = crate::battery::model::PackModel::new(&base, crate::battery::model::Mismatch::NONE);
+    let circuit =
+        crate::battery::model::PackModel::new(&base, crate::battery::model::Mismatch::NONE);
     let fit = fit_ocv(
         &samples,
         &base.ocv,

@@ -13,10 +13,10 @@
 //! 100 % sits about 1 % below that; normalising by it (`Normalise::Spline`,
 //! the paper's literal recipe) leaves kb about 1 % low at every SOC.
 
+use super::CalibrateError;
 use super::capacity::{PackEnd, charge_drawn_c, pack_end, soc_pct};
 use super::fit::{self, FitError, PiecewiseLinear, SplineFit};
 use super::log::{LogError, Samples};
-use super::CalibrateError;
 
 /// Settings of a discharge calibration.
 #[derive(Debug, Clone, PartialEq)]
@@ -195,9 +195,11 @@ pub fn fit_discharge(s: &Samples, opts: &DischargeOptions) -> Result<DischargeFi
     }
     if rows.len() < 10 {
         return Err(too_few(format!(
-            "{} loaded rows (current above {} A with positive thrust, SOC 0–100 %); \
-             a discharge fit needs a whole constant-throttle discharge",
+            "{} loaded rows in lines {}–{} (current_a above {} A with positive thrust_g, SOC \
+             0–100 %); a discharge fit needs a whole constant-throttle discharge",
             rows.len(),
+            s.lines[0],
+            s.lines[s.len() - 1],
             opts.min_current_a
         ))
         .into());
@@ -208,7 +210,11 @@ pub fn fit_discharge(s: &Samples, opts: &DischargeOptions) -> Result<DischargeFi
                 (lo.min(th[i]), hi.max(th[i]))
             });
             if hi - lo > 0.02 {
-                let at = |v: f64| rows.iter().find(|&&i| th[i] == v).map_or(0, |&i| s.lines[i]);
+                let at = |v: f64| {
+                    rows.iter()
+                        .find(|&&i| th[i] == v)
+                        .map_or(0, |&i| s.lines[i])
+                };
                 return Err(LogError::Unusable {
                     path: s.path.clone(),
                     what: format!(
@@ -234,8 +240,10 @@ pub fn fit_discharge(s: &Samples, opts: &DischargeOptions) -> Result<DischargeFi
     let fit_err = |e: FitError| -> CalibrateError {
         match e {
             FitError::SparseSpan { .. } => too_few(format!(
-                "{e} of SOC (the fitted rows span SOC {:.1} to {:.1} %, with capacity {:.0} mAh \
-                 {}); the log must cover the whole discharge",
+                "{e} of SOC (the fitted rows, lines {}–{}, span SOC {:.1} to {:.1} %, with \
+                 capacity {:.0} mAh {}); the log must cover the whole discharge",
+                s.lines[rows[0]],
+                s.lines[rows[rows.len() - 1]],
                 soc_range.0,
                 soc_range.1,
                 capacity_c / 3.6,
@@ -250,8 +258,8 @@ pub fn fit_discharge(s: &Samples, opts: &DischargeOptions) -> Result<DischargeFi
             FitError::BadKnots { .. } => CalibrateError::Usage(format!("knots: {e}")),
         }
     };
-    let spline = fit::fit_cubic_bspline(&xs, &ys, 0.0, 100.0, &opts.spline_knots)
-        .map_err(fit_err)?;
+    let spline =
+        fit::fit_cubic_bspline(&xs, &ys, 0.0, 100.0, &opts.spline_knots).map_err(fit_err)?;
 
     // Invert: the spline must fall with SOC. Dips up to DIP_TOLERANCE of
     // the full thrust are smoothed by the running maximum from 0 % up.
@@ -260,14 +268,18 @@ pub fn fit_discharge(s: &Samples, opts: &DischargeOptions) -> Result<DischargeFi
     let full = raw.iter().copied().fold(f64::MIN, f64::max);
     let line_near = |soc_pct: f64| {
         rows.iter()
-            .min_by(|&&a, &&b| (soc[a] - soc_pct).abs().total_cmp(&(soc[b] - soc_pct).abs()))
+            .min_by(|&&a, &&b| {
+                (soc[a] - soc_pct)
+                    .abs()
+                    .total_cmp(&(soc[b] - soc_pct).abs())
+            })
             .map_or(0, |&i| s.lines[i])
     };
     if let Some(k) = raw.iter().position(|&t| t <= 0.0) {
         return Err(CalibrateError::NotInvertible {
             path: s.path.clone(),
             detail: format!(
-                "the fitted thrust is {:.1} g at {:.1} % SOC (near line {}): kb = T(100 %)/T(SOC) \
+                "the thrust_g fit is {:.1} g at {:.1} % SOC (near line {}): kb = T(100 %)/T(SOC) \
                  needs positive thrust",
                 raw[k],
                 grid[k],
@@ -296,7 +308,7 @@ pub fn fit_discharge(s: &Samples, opts: &DischargeOptions) -> Result<DischargeFi
         return Err(CalibrateError::NotInvertible {
             path: s.path.clone(),
             detail: format!(
-                "the fitted thrust is not monotone in SOC: {:.1} g at {:.1} % (near line {}) \
+                "the thrust_g fit is not monotone in SOC: {:.1} g at {:.1} % (near line {}) \
                  but {:.1} g at {:.1} % (near line {}), a fall of {:.1} g ({:.1} % of the \
                  full-pack {:.1} g, more than {} %); kb(SOC) would not fall as SOC rises. \
                  Is the log a constant-throttle discharge?",
@@ -417,7 +429,10 @@ mod tests {
             s.current_a.push(if on { amps } else { 0.0 });
             s.voltage_v
                 .push(12.0 + 4.8 * soc / 100.0 + if on { 0.0 } else { 0.2 });
-            s.thrust_g.as_mut().unwrap().push(if on { thrust(soc) } else { 0.0 });
+            s.thrust_g
+                .as_mut()
+                .unwrap()
+                .push(if on { thrust(soc) } else { 0.0 });
             s.throttle
                 .as_mut()
                 .unwrap()
@@ -445,7 +460,13 @@ mod tests {
         let f = fit_discharge(&s, &opts).unwrap();
         assert_eq!(f.capacity_source, CapacitySource::Measured);
         assert!((f.capacity_c - 39_600.0).abs() < 40.0, "{}", f.capacity_c);
-        for (got, want) in f.thrust.spline.coefficients().iter().zip(truth.coefficients()) {
+        for (got, want) in f
+            .thrust
+            .spline
+            .coefficients()
+            .iter()
+            .zip(truth.coefficients())
+        {
             assert!((got - want).abs() < 2.0, "{got} vs {want}");
         }
         assert!(f.thrust.rms < 1.0, "{}", f.thrust.rms);
@@ -477,7 +498,11 @@ mod tests {
         let f = fit_discharge(&s, &opts).unwrap();
         assert_eq!(f.capacity_source, CapacitySource::Given);
         // Linear thrust: kb = 1000 / (600 + 4 SOC).
-        assert!((f.kb_curve[500].1 - 1000.0 / 800.0).abs() < 0.01, "{:?}", f.kb_curve[500]);
+        assert!(
+            (f.kb_curve[500].1 - 1000.0 / 800.0).abs() < 0.01,
+            "{:?}",
+            f.kb_curve[500]
+        );
     }
 
     #[test]
@@ -487,7 +512,10 @@ mod tests {
         let e = fit_discharge(&s, &DischargeOptions::paper(18_000.0, 12.0)).unwrap_err();
         assert!(matches!(e, CalibrateError::NotInvertible { .. }), "{e}");
         let msg = e.to_string();
-        assert!(msg.contains("not monotone") && msg.contains("near line"), "{msg}");
+        assert!(
+            msg.contains("not monotone") && msg.contains("near line"),
+            "{msg}"
+        );
         // A log that stops at 60 %: too few points below.
         let mut short = log(18_000.0, 10.0, |soc| 600.0 + 4.0 * soc);
         let keep = 800;
@@ -515,11 +543,20 @@ mod tests {
     #[test]
     fn tolerates_small_dips() {
         let s = log(18_000.0, 10.0, |soc| {
-            600.0 + 4.0 * soc - if (70.0..80.0).contains(&soc) { 5.0 } else { 0.0 }
+            600.0 + 4.0 * soc
+                - if (70.0..80.0).contains(&soc) {
+                    5.0
+                } else {
+                    0.0
+                }
         });
         let f = fit_discharge(&s, &DischargeOptions::paper(18_000.0, 12.0)).unwrap();
         assert!(f.dip_g <= DIP_TOLERANCE * f.thrust_full_g);
         assert!(f.kb_curve.windows(2).all(|w| w[1].1 <= w[0].1));
-        assert!((f.kb.eval(50.0) - 1000.0 / 800.0).abs() < 0.02, "{:?}", f.kb);
+        assert!(
+            (f.kb.eval(50.0) - 1000.0 / 800.0).abs() < 0.02,
+            "{:?}",
+            f.kb
+        );
     }
 }

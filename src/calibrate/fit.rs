@@ -378,7 +378,11 @@ mod tests {
         let ys: Vec<f64> = xs.iter().zip(&noise).map(|(&x, n)| f(x) + n).collect();
         let fit = fit_cubic_bspline(&xs, &ys, 0.0, 100.0, &[10.0, 90.0]).unwrap();
         let noise_rms = rms(noise.iter().copied());
-        assert!(fit.rms >= noise_rms * 0.95 && fit.rms < noise_rms * 1.3, "{}", fit.rms);
+        assert!(
+            fit.rms >= noise_rms * 0.95 && fit.rms < noise_rms * 1.3,
+            "{}",
+            fit.rms
+        );
         // Perturbing any coefficient makes the residual worse.
         for i in 0..6 {
             let mut c = fit.spline.coefficients().to_vec();
@@ -465,14 +469,19 @@ mod tests {
         );
         let (mono, rms, tied) =
             fit_piecewise_linear_nonincreasing(&xs, &ys, None, 0.0, 100.0, &interior).unwrap();
-        assert!(mono.values.windows(2).all(|w| w[1] <= w[0]), "{:?}", mono.values);
+        assert!(
+            mono.values.windows(2).all(|w| w[1] <= w[0]),
+            "{:?}",
+            mono.values
+        );
         assert!(rms >= free_rms && rms < 0.05, "{rms} vs {free_rms}");
         assert!(!tied.is_empty());
         // Already falling: identical to the free fit, nothing tied.
         let line: Vec<f64> = xs.iter().map(|x| 2.0 - 0.01 * x).collect();
         let (a, _) = fit_piecewise_linear(&xs, &line, 0.0, 100.0, &[10.0, 50.0]).unwrap();
         let (b, _, t) =
-            fit_piecewise_linear_nonincreasing(&xs, &line, None, 0.0, 100.0, &[10.0, 50.0]).unwrap();
+            fit_piecewise_linear_nonincreasing(&xs, &line, None, 0.0, 100.0, &[10.0, 50.0])
+                .unwrap();
         assert_eq!(a, b);
         assert!(t.is_empty());
     }

@@ -148,7 +148,10 @@ impl Columns {
 
     /// 1-based position of `name` in the header.
     pub fn column_no(&self, name: &str) -> usize {
-        self.header.iter().position(|h| h == name).map_or(0, |i| i + 1)
+        self.header
+            .iter()
+            .position(|h| h == name)
+            .map_or(0, |i| i + 1)
     }
 }
 
@@ -176,7 +179,11 @@ pub fn read_path(path: &Path, request: &Request<'_>) -> Result<Columns, LogError
 
 /// Reads the requested columns of CSV text from `reader`; `path` names the
 /// source in errors. Rows must all have the header's number of fields.
-pub fn read<R: Read>(mut reader: R, path: &str, request: &Request<'_>) -> Result<Columns, LogError> {
+pub fn read<R: Read>(
+    mut reader: R,
+    path: &str,
+    request: &Request<'_>,
+) -> Result<Columns, LogError> {
     // The whole text in memory: the csv crate's own line counter skips
     // blank and comment lines, so lines are counted here from byte offsets.
     let mut buf = Vec::new();
@@ -292,7 +299,9 @@ impl<'a> LineIndex<'a> {
 
     /// The 1-based line of the first record starting at or after `byte`.
     fn line_of(&self, byte: u64) -> u64 {
-        let mut b = usize::try_from(byte).unwrap_or(usize::MAX).min(self.buf.len());
+        let mut b = usize::try_from(byte)
+            .unwrap_or(usize::MAX)
+            .min(self.buf.len());
         loop {
             match self.buf.get(b) {
                 Some(b'\n' | b'\r') => b += 1,
@@ -382,7 +391,12 @@ impl Samples {
         if time_s.len() < 2 {
             return Err(LogError::TooFewPoints {
                 path: cols.path.clone(),
-                what: format!("{} data rows; a log needs at least 2", time_s.len()),
+                what: match cols.lines.first() {
+                    Some(l) => format!("1 data row (line {l}); a log needs at least 2"),
+                    None => {
+                        "no data rows after the header (line 1); a log needs at least 2".to_string()
+                    }
+                },
             });
         }
         for i in 1..time_s.len() {
@@ -472,7 +486,11 @@ mod tests {
             ),
             "{e}"
         );
-        let e = samples("time_s,current_a,voltage_v\n0,1,16\n2,1,16\n2,1,16\n", false).unwrap_err();
+        let e = samples(
+            "time_s,current_a,voltage_v\n0,1,16\n2,1,16\n2,1,16\n",
+            false,
+        )
+        .unwrap_err();
         assert!(
             matches!(
                 e,
@@ -487,7 +505,10 @@ mod tests {
         );
         let e = samples("time_s,current_a,voltage_v\n0,1,16\n1,1\n", false).unwrap_err();
         assert!(matches!(e, LogError::Malformed { line: 3, .. }), "{e}");
-        assert!(e.to_string().contains("2 fields where the header has 3"), "{e}");
+        assert!(
+            e.to_string().contains("2 fields where the header has 3"),
+            "{e}"
+        );
         let e = samples("time_s,current_a,voltage_v\n0,1,16\n", false).unwrap_err();
         assert!(matches!(e, LogError::TooFewPoints { .. }), "{e}");
         let e = samples("", false).unwrap_err();

@@ -15,7 +15,7 @@
 //! profile's table, shifted to join.
 
 use crate::battery::model::{PackModel, PackState};
-use crate::battery::table::{Monotonicity, MonotoneCubic, Table};
+use crate::battery::table::{MonotoneCubic, Monotonicity, Table};
 
 use super::CalibrateError;
 use super::capacity::{charge_drawn_c, soc_pct};
@@ -181,9 +181,12 @@ pub fn fit_ocv(
         return Err(LogError::TooFewPoints {
             path: s.path.clone(),
             what: format!(
-                "{} rest period(s) at distinct SOC (|current| below {} A for at least {} s, SOC \
-                 0–100 %{}); an OCV table needs at least 2: log a square-wave discharge",
+                "{} rest period(s) at distinct SOC in lines {}–{} (|current_a| below {} A for at \
+                 least {} s, SOC 0–100 %{}); an OCV table needs at least 2: log a square-wave \
+                 discharge",
                 pairs.len(),
+                s.lines[0],
+                s.lines[s.len() - 1],
                 opts.rest_current_a,
                 opts.min_rest_s,
                 if outside > 0 {

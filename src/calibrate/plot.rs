@@ -269,8 +269,14 @@ pub fn decimate(points: &[(f64, f64)], max: usize) -> Vec<(f64, f64)> {
     let all: Vec<(f64, f64)> = finite.copied().collect();
     let mut out = Vec::with_capacity(2 * n.div_ceil(per));
     for chunk in all.chunks(per) {
-        let lo = chunk.iter().enumerate().min_by(|a, b| a.1.1.total_cmp(&b.1.1));
-        let hi = chunk.iter().enumerate().max_by(|a, b| a.1.1.total_cmp(&b.1.1));
+        let lo = chunk
+            .iter()
+            .enumerate()
+            .min_by(|a, b| a.1.1.total_cmp(&b.1.1));
+        let hi = chunk
+            .iter()
+            .enumerate()
+            .max_by(|a, b| a.1.1.total_cmp(&b.1.1));
         if let (Some((i, &a)), Some((j, &b))) = (lo, hi) {
             match i.cmp(&j) {
                 std::cmp::Ordering::Less => out.extend([a, b]),
@@ -423,8 +429,16 @@ pub fn capacity_figure(
 ) -> Figure {
     let q = super::capacity::charge_drawn_c(s);
     let mah = |c: f64| c / 3.6;
-    let voltage: Vec<(f64, f64)> = q.iter().zip(&s.voltage_v).map(|(&c, &v)| (mah(c), v)).collect();
-    let current: Vec<(f64, f64)> = q.iter().zip(&s.current_a).map(|(&c, &a)| (mah(c), a)).collect();
+    let voltage: Vec<(f64, f64)> = q
+        .iter()
+        .zip(&s.voltage_v)
+        .map(|(&c, &v)| (mah(c), v))
+        .collect();
+    let current: Vec<(f64, f64)> = q
+        .iter()
+        .zip(&s.current_a)
+        .map(|(&c, &a)| (mah(c), a))
+        .collect();
     let (v_lo, v_hi) = s
         .voltage_v
         .iter()
@@ -611,7 +625,10 @@ pub fn log_figure(cols: &Columns, extra: &[String], title: &str) -> LogPlot {
     };
     let t0 = t0.unwrap_or(0.0);
     // Groups by the key columns present.
-    let keys: Vec<&[String]> = KEY_COLUMNS.iter().filter_map(|k| cols.get_text(k)).collect();
+    let keys: Vec<&[String]> = KEY_COLUMNS
+        .iter()
+        .filter_map(|k| cols.get_text(k))
+        .collect();
     let key_of = |i: usize| -> String {
         keys.iter()
             .map(|k| k[i].as_str())
