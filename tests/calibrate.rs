@@ -523,7 +523,7 @@ fn bad_input_is_refused_with_line_and_column_and_nothing_written() {
             // A plot shows gaps: NaN is allowed, text is not.
             assert!(out.status.success(), "{cmd:?}: {all}");
             std::fs::remove_file(&out_svg).unwrap();
-            std::fs::write(&log, &with_line(7, "6,ten,15.0,700,0.55")).unwrap();
+            std::fs::write(&log, with_line(7, "6,ten,15.0,700,0.55")).unwrap();
             let out = socpilot(&cmd);
             let stderr = String::from_utf8_lossy(&out.stderr);
             assert_eq!(out.status.code(), Some(65), "{}", text(&out));

@@ -278,6 +278,9 @@ pub fn fit_piecewise_linear_nonincreasing(
     }
 }
 
+/// Knots, AᵀWA and AᵀWy of a hat-function least-squares problem.
+type NormalEquations = (Vec<f64>, DMatrix<f64>, DVector<f64>);
+
 /// Knots and normal equations of the hat-function least-squares problem.
 fn pwl_normal_equations(
     xs: &[f64],
@@ -286,7 +289,7 @@ fn pwl_normal_equations(
     lo: f64,
     hi: f64,
     interior: &[f64],
-) -> Result<(Vec<f64>, DMatrix<f64>, DVector<f64>), FitError> {
+) -> Result<NormalEquations, FitError> {
     check_interior(lo, hi, interior)?;
     let mut knots = vec![lo];
     knots.extend_from_slice(interior);
