@@ -84,6 +84,15 @@ pub enum Command {
     /// and autopilot over a whole discharge, side by side with the
     /// baselines. `--autopilot-only` serves the fake autopilot alone.
     Sim(SimArgs),
+    /// Characterise a pack from bench logs: kb(SOC) and the thrust curve,
+    /// the OCV table, the capacity; writes a pack profile.
+    Calibrate {
+        #[command(subcommand)]
+        action: crate::calibrate::cli::CalibrateCommand,
+    },
+    /// Plot a sim or monitor CSV log (SOC, voltage, current, kb, thrust or
+    /// altitude over time) to .svg or .png.
+    Plot(crate::calibrate::cli::PlotArgs),
     /// The companion service: sample the pack, estimate SOC, send
     /// BATTERY_STATUS and the kb-scaled thrust command over MAVLink until
     /// SIGTERM or SIGINT.
@@ -126,6 +135,10 @@ pub struct SimArgs {
     /// Cut the scenario short after M simulated minutes.
     #[arg(long, value_name = "M")]
     pub duration_min: Option<f64>,
+    /// The square scenario's load-on time and rest time, each, s (the
+    /// paper's minute; shorter for a small pack, so it gets enough rests).
+    #[arg(long, value_name = "S", default_value_t = 60.0)]
+    pub pulse_s: f64,
     /// The pack exactly as its profile, and sensors without gain or offset
     /// errors.
     #[arg(long)]
@@ -276,6 +289,8 @@ pub fn run(cli: Cli) -> ExitCode {
         } => probe(config.as_deref(), sim, count, interval_ms),
         Command::Sim(args) => sim(&args),
         Command::Run { config } => run_daemon(config.as_deref()),
+        Command::Calibrate { action } => crate::calibrate::cli::run(&action),
+        Command::Plot(args) => crate::calibrate::cli::run_plot(&args),
         Command::Monitor(args) => crate::monitor::run(&args),
     }
 }
@@ -793,6 +808,13 @@ fn sim_scenario(args: &SimArgs) -> ExitCode {
         eprintln!("socpilot: sim: --duration-min must be positive, got {d}");
         return ExitCode::from(2);
     }
+    if !(args.pulse_s.is_finite() && (1.0..=3600.0).contains(&args.pulse_s)) {
+        eprintln!(
+            "socpilot: sim: --pulse-s must be between 1 and 3600, got {}",
+            args.pulse_s
+        );
+        return ExitCode::from(2);
+    }
     let modes: Vec<SimMode> = match args.mode {
         Some(m) => vec![m],
         None => SimMode::for_scenario(args.scenario).to_vec(),
@@ -806,6 +828,7 @@ fn sim_scenario(args: &SimArgs) -> ExitCode {
         }
         opts.world.ideal = args.ideal;
         opts.max_duration_s = args.duration_min.map(|m| m * 60.0);
+        opts.pulse_s = args.pulse_s;
         if args.csv.is_none() && args.plot.is_none() {
             opts.trace_interval_s = 0.0;
         }
