@@ -130,6 +130,7 @@ async fn run_async(cfg: &LatencyConfig) -> Result<LatencyReport, LatencyError> {
             sim_chip: None,
             observer: Some(obs_tx),
             ephemeral: true,
+            ..Default::default()
         },
         async move {
             let _ = stop_rx.await;

@@ -60,6 +60,27 @@ pub struct SigningConfig {
     pub link_id: u8,
     /// Ignore unsigned incoming messages.
     pub enforce: bool,
+    /// Where the signature timestamp reservation is kept, so timestamps
+    /// never go back across restarts on a board without a real-time clock
+    /// (see `link::sign_clock`). Default: `signing-timestamp` beside the
+    /// state file; with neither, nothing is kept.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub timestamp_file: Option<PathBuf>,
+}
+
+impl SigningConfig {
+    /// The timestamp file: the configured one, else `signing-timestamp` in
+    /// the state file's directory (`state_file`, resolved as
+    /// [`PersistenceConfig::resolved_state_file`]).
+    pub fn resolved_timestamp_file(&self, state_file: Option<&std::path::Path>) -> Option<PathBuf> {
+        self.timestamp_file.clone().or_else(|| {
+            state_file.map(|f| {
+                f.parent()
+                    .unwrap_or(std::path::Path::new("."))
+                    .join("signing-timestamp")
+            })
+        })
+    }
 }
 
 impl MavlinkConfig {

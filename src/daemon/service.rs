@@ -50,8 +50,12 @@ pub struct Runtime {
     /// Told what the service decides and sends.
     pub observer: Option<mpsc::UnboundedSender<Observation>>,
     /// Keep no state file, whatever the configuration and environment say
-    /// (a simulated pack must not overwrite a real one's state).
+    /// (a simulated pack must not overwrite a real one's state). A
+    /// signing timestamp file is kept only if configured explicitly.
     pub ephemeral: bool,
+    /// The wall clock signature timestamps follow (default: the system's),
+    /// so tests can step it back as NTP would.
+    pub wall_clock: Option<crate::link::sign_clock::WallClock>,
 }
 
 /// What an observer of the service learns.
@@ -82,13 +86,42 @@ pub enum DaemonError {
     Link(String),
     #[error("{0}")]
     Signing(String),
+    /// The state directory (state file, signing timestamps) cannot be
+    /// written.
+    #[error("{0}")]
+    State(String),
 }
 
 impl DaemonError {
-    /// sysexits-style exit code: 69 (unavailable) for devices and links.
+    /// sysexits-style exit code: 69 (unavailable) for devices and links,
+    /// 73 (cannot create) for a state directory it cannot write.
     pub fn exit_code(&self) -> u8 {
-        69
+        match self {
+            Self::State(_) => 73,
+            _ => 69,
+        }
     }
+}
+
+/// Fails at start-up, naming the directory, when the state file could not
+/// be saved there later: better a clear refusal now than a warning at
+/// every save and a SOC lost at the next restart.
+fn check_state_dir(state_file: &std::path::Path) -> Result<(), DaemonError> {
+    let dir = match state_file.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => std::path::Path::new("."),
+    };
+    tempfile::Builder::new()
+        .prefix(".socpilot-write-check.")
+        .tempfile_in(dir)
+        .map(drop)
+        .map_err(|e| {
+            DaemonError::State(format!(
+                "{}: the state directory is not writable ({e}); the state file {} could not be saved",
+                dir.display(),
+                state_file.display()
+            ))
+        })
 }
 
 /// Where samples reach the service from.
@@ -726,6 +759,50 @@ fn stale_limit_s(settings: &Settings) -> f64 {
     }
 }
 
+/// The link's signing time: from the timestamp file (configured, or beside
+/// the state file), else from the wall clock alone, said loudly. Reports
+/// an unset wall clock: harmless with a stored reservation, fatal to the
+/// link (peers drop the frames) without one.
+fn open_signing_clock(
+    cfg: &crate::daemon::config::SigningConfig,
+    state_file: Option<&std::path::Path>,
+    ephemeral: bool,
+    wall: crate::link::sign_clock::WallClock,
+) -> Result<Arc<crate::link::sign_clock::SigningClock>, DaemonError> {
+    use crate::link::sign_clock::SigningClock;
+    let file = if ephemeral {
+        cfg.timestamp_file.clone()
+    } else {
+        cfg.resolved_timestamp_file(state_file)
+    };
+    let clock = match &file {
+        Some(path) => SigningClock::persistent(path, wall.clone())
+            .map_err(|e| DaemonError::State(e.to_string()))?,
+        None => {
+            tracing::warn!(
+                "no state directory: signature timestamps are not kept across restarts,                  so a restart with the wall clock behind reuses timestamps peers reject"
+            );
+            SigningClock::in_memory(wall.clone())
+        }
+    };
+    if let Err(e) = crate::link::signing::check_signing_clock(wall()) {
+        if clock.started_from() > 0 {
+            tracing::info!(
+                stored_unix_s = crate::link::signing::unix_s_of(clock.started_from()),
+                "the wall clock was never set; signing continues from the stored timestamp"
+            );
+        } else {
+            // Peers would drop every signed frame as a replay until the
+            // clock is set (NTP, GPS time); say so loudly, keep running.
+            tracing::error!(error = %e, "signing with a wall clock that was never set");
+        }
+    }
+    if let Some(p) = clock.path() {
+        tracing::info!(file = %p.display(), "signature timestamps kept");
+    }
+    Ok(Arc::new(clock))
+}
+
 /// Wall-clock seconds since 1970, only to judge a saved state's age.
 fn wall_unix_s() -> f64 {
     std::time::SystemTime::now()
@@ -764,12 +841,13 @@ pub async fn run_in(
         .iter()
         .map(|s| EndpointSpec::parse(s).map_err(|e| DaemonError::Link(e.to_string())))
         .collect::<Result<Vec<_>, _>>()?;
-    if c.mavlink.signing.key_file.is_some()
-        && let Err(e) = crate::link::signing::check_signing_clock(wall_unix_s())
-    {
-        // Peers would drop every signed frame as a replay until the clock
-        // is set (NTP, GPS time); say so loudly, keep running.
-        tracing::error!(error = %e, "signing with a wall clock that was never set");
+    let state_file = if runtime.ephemeral {
+        None
+    } else {
+        c.persistence.resolved_state_file()
+    };
+    if let Some(f) = &state_file {
+        check_state_dir(f)?;
     }
     let signing = match &c.mavlink.signing.key_file {
         Some(path) => Some(crate::link::endpoint::Signing {
@@ -780,12 +858,25 @@ pub async fn run_in(
         }),
         None => None,
     };
+    let signing_clock = match &signing {
+        Some(_) => Some(open_signing_clock(
+            &c.mavlink.signing,
+            state_file.as_deref(),
+            runtime.ephemeral,
+            runtime
+                .wall_clock
+                .clone()
+                .unwrap_or_else(crate::link::sign_clock::system_wall_clock),
+        )?),
+        None => None,
+    };
     let mut feed = open_samples(&settings, clock, runtime.sim_chip)?;
     let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
     let (link, link_task) = Link::spawn(
         specs,
         LinkOptions {
             signing,
+            signing_clock,
             ..LinkOptions::default()
         },
         async move {
@@ -823,11 +914,7 @@ pub async fn run_in(
         samples_since_watchdog: 0,
         ready_sent: false,
         resumed: false,
-        state_file: if runtime.ephemeral {
-            None
-        } else {
-            c.persistence.resolved_state_file()
-        },
+        state_file,
         text_ids: StatusTextIds::default(),
         last_sample_valid: false,
         clock,

@@ -25,8 +25,11 @@
 //! # Why not rust-mavlink's `AsyncConnection`
 //! The transports are the same tokio sockets and tokio-serial ports
 //! rust-mavlink opens, and frames are cut and CRC-checked by rust-mavlink's
-//! own [`AsyncMavlinkReader`]; signing and encoding use its
-//! [`SigningData`] and [`write_v2_msg_signed`]. The connection object on top
+//! own [`AsyncMavlinkReader`]; frames are encoded by it too, and signed and
+//! verified with its SHA-256-48 by [`crate::link::signing`], whose
+//! timestamps come from a [`SigningClock`] that survives restarts and
+//! clock steps (rust-mavlink's `SigningData` follows the wall clock only
+//! and cannot be seeded). The connection object on top
 //! is not used because it hides what a daemon has to report and act on
 //! (rust-mavlink 0.21, verified in its source):
 //! - it silently skips MAVLink 1 frames, unsigned frames and bad
@@ -45,8 +48,10 @@
 //!   decoder and show up as [`Rejected::skipped_bytes`].
 //! - With [`Signing::enforce`], unsigned frames are rejected
 //!   ([`Rejected::unsigned`]); with signing configured, a signed frame whose
-//!   signature or timestamp is wrong is always rejected
-//!   ([`Rejected::bad_signature`]), and outgoing frames are signed. With no
+//!   signature is wrong is always rejected ([`Rejected::bad_signature`]), one
+//!   correctly signed but replayed (its timestamp not after the last of its
+//!   stream, or a new stream's over a minute behind local time) too
+//!   ([`Rejected::replayed`]), and outgoing frames are signed. With no
 //!   signing configured, signed frames are accepted unverified (there is no
 //!   key to check them with), as rust-mavlink does.
 //! - `udpin` sends nothing until a peer's frame arrives: until then the
@@ -72,8 +77,8 @@ use std::time::Duration;
 use mavlink::dialects::common::MavMessage;
 use mavlink::error::MessageReadError;
 use mavlink::{
-    AsyncMavlinkReader, MAVLinkMessageRaw, MavHeader, MavlinkVersion, Message, SigningData,
-    write_v2_msg_signed,
+    AsyncMavlinkReader, MAVLinkMessageRaw, MAVLinkV2MessageRaw, MavHeader, MavlinkVersion, Message,
+    write_v2_msg,
 };
 use tokio::io::{AsyncRead, AsyncWrite, AsyncWriteExt, ReadBuf};
 use tokio::net::{TcpListener, TcpStream, UdpSocket};
@@ -304,16 +309,22 @@ impl<'de> serde::Deserialize<'de> for EndpointSpec {
 // Options and status
 // ---------------------------------------------------------------------------
 
+use crate::link::sign_clock::{SigningClock, system_wall_clock};
 /// MAVLink 2 message signing for every endpoint of a link: the setup
 /// loaded from the key file (one type for the config, the loader and the
 /// link).
 pub use crate::link::signing::SigningSetup as Signing;
+use crate::link::signing::{Refusal, Verifier, sign_frame};
 
 /// How a [`Link`] behaves.
 #[derive(Debug, Clone, PartialEq)]
 pub struct LinkOptions {
     /// Signing for all endpoints; `None`: send unsigned, accept anything.
     pub signing: Option<Signing>,
+    /// Where signature timestamps come from and are kept (the daemon's has
+    /// a file, see [`crate::link::sign_clock`]); `None`: the system wall
+    /// clock, nothing kept.
+    pub signing_clock: Option<Arc<SigningClock>>,
     /// First wait after a failure (at least 1 ms). Default 250 ms.
     pub reconnect_min: Duration,
     /// Longest wait: the back-off doubles up to it (raised to
@@ -328,6 +339,7 @@ impl Default for LinkOptions {
     fn default() -> Self {
         Self {
             signing: None,
+            signing_clock: None,
             reconnect_min: Duration::from_millis(250),
             reconnect_max: Duration::from_secs(5),
             send_queue: 256,
@@ -373,9 +385,11 @@ pub struct Rejected {
     pub mavlink1: u64,
     /// Unsigned frames while signing is enforced.
     pub unsigned: u64,
-    /// Signed frames with a wrong signature or a replayed or stale
-    /// timestamp.
+    /// Signed frames with a wrong signature (another key, tampering).
     pub bad_signature: u64,
+    /// Correctly signed frames refused for their timestamp: not newer than
+    /// the last of their stream, or a new stream's over a minute old.
+    pub replayed: u64,
     /// Frames with a valid CRC whose payload would not decode.
     pub undecodable: u64,
 }
@@ -513,9 +527,13 @@ impl Link {
         }
         let shared = Arc::new(Shared {
             endpoints,
-            signer: signing
-                .as_ref()
-                .map(|s| SigningData::from_config(s.config())),
+            signer: signing.as_ref().map(|s| Signer {
+                setup: s.clone(),
+                clock: options
+                    .signing_clock
+                    .clone()
+                    .unwrap_or_else(|| Arc::new(SigningClock::in_memory(system_wall_clock()))),
+            }),
             sequences: Mutex::new(HashMap::new()),
         });
         let mut tasks = Vec::with_capacity(starts.len());
@@ -523,9 +541,7 @@ impl Link {
             let ctx = EndpointCtx {
                 id,
                 shared: shared.clone(),
-                verifier: signing
-                    .as_ref()
-                    .map(|s| SigningData::from_config(s.config())),
+                verifier: signing.as_ref().map(|s| Mutex::new(Verifier::new(s))),
                 reconnect_min,
                 reconnect_max,
             };
@@ -673,11 +689,18 @@ impl LinkSender {
     }
 }
 
+/// The link's signing: the key and link id, and the one clock all its
+/// frames' timestamps come from and its verifiers judge by.
+struct Signer {
+    setup: Signing,
+    clock: Arc<SigningClock>,
+}
+
 struct Shared {
     endpoints: Vec<EndpointShared>,
     /// Signs outgoing frames; one for the link, so the signature timestamps
     /// of all frames increase together.
-    signer: Option<SigningData>,
+    signer: Option<Signer>,
     /// The next sequence number per (system, component).
     sequences: Mutex<HashMap<(u32, u8), u8>>,
 }
@@ -701,9 +724,20 @@ impl Shared {
             sequence,
             ..*header
         };
-        let mut buf = Vec::with_capacity(64);
-        write_v2_msg_signed(&mut buf, header, msg, self.signer.as_ref())?;
-        Ok(buf.into())
+        match &self.signer {
+            Some(signer) => {
+                let mut raw = MAVLinkV2MessageRaw::new();
+                raw.serialize_message_for_signing(header, msg);
+                let ts = signer.clock.next();
+                sign_frame(&mut raw, &signer.setup.key, signer.setup.link_id, ts);
+                Ok(Arc::from(raw.raw_bytes()))
+            }
+            None => {
+                let mut buf = Vec::with_capacity(64);
+                write_v2_msg(&mut buf, header, msg)?;
+                Ok(buf.into())
+            }
+        }
     }
 }
 
@@ -817,7 +851,7 @@ struct EndpointCtx {
     shared: Arc<Shared>,
     /// Verifies incoming signatures; one per endpoint, so the same frame
     /// arriving over two redundant links is not taken for a replay.
-    verifier: Option<SigningData>,
+    verifier: Option<Mutex<Verifier>>,
     reconnect_min: Duration,
     reconnect_max: Duration,
 }
@@ -1309,7 +1343,14 @@ async fn session(
             frame_bytes += raw_len(&raw);
             let bytes = reader.get_ref().bytes;
             let skipped = bytes.saturating_sub(frame_bytes);
-            let (accepted, rejected) = match classify(&raw, ctx.verifier.as_ref()) {
+            let verdict = match (&ctx.verifier, &ctx.shared.signer) {
+                (Some(v), Some(signer)) => {
+                    let mut v = v.lock().unwrap_or_else(|e| e.into_inner());
+                    classify(&raw, Some((&mut *v, &*signer.clock)))
+                }
+                _ => classify(&raw, None),
+            };
+            let (accepted, rejected) = match verdict {
                 Ok(Accepted {
                     header,
                     msg,
@@ -1352,6 +1393,7 @@ async fn session(
                     Some(Rejection::MavLink1) => s.rejected.mavlink1 += 1,
                     Some(Rejection::Unsigned) => s.rejected.unsigned += 1,
                     Some(Rejection::BadSignature) => s.rejected.bad_signature += 1,
+                    Some(Rejection::Replayed) => s.rejected.replayed += 1,
                     Some(Rejection::Undecodable) => s.rejected.undecodable += 1,
                 }
                 if let Some(p) = new_peer {
@@ -1481,6 +1523,7 @@ enum Rejection {
     MavLink1,
     Unsigned,
     BadSignature,
+    Replayed,
     Undecodable,
 }
 
@@ -1490,21 +1533,25 @@ const IFLAG_SIGNED: u8 = 0x01;
 /// What to do with a CRC-valid frame.
 fn classify(
     raw: &MAVLinkMessageRaw,
-    verifier: Option<&SigningData>,
+    verifier: Option<(&mut Verifier, &SigningClock)>,
 ) -> Result<Accepted, Rejection> {
     let v2 = match raw {
         MAVLinkMessageRaw::V1(_) => return Err(Rejection::MavLink1),
         MAVLinkMessageRaw::V2(m) => m,
     };
     let is_signed = v2.incompatibility_flags() & IFLAG_SIGNED != 0;
-    if let Some(v) = verifier
-        && !v.verify_signature(v2)
-    {
-        return if is_signed {
-            Err(Rejection::BadSignature)
-        } else {
-            Err(Rejection::Unsigned)
-        };
+    let verifying = verifier.is_some();
+    if let Some((v, clock)) = verifier {
+        match v.verify(v2, clock.local_time()) {
+            Ok(Some(ts)) => clock.observe(ts),
+            Ok(None) => {}
+            Err(Refusal::Unsigned) => return Err(Rejection::Unsigned),
+            Err(Refusal::BadSignature) => return Err(Rejection::BadSignature),
+            Err(r) => {
+                tracing::debug!("signed frame refused: {r}");
+                return Err(Rejection::Replayed);
+            }
+        }
     }
     match MavMessage::parse(MavlinkVersion::V2, v2.message_id(), v2.payload()) {
         Ok(msg) => Ok(Accepted {
@@ -1514,7 +1561,7 @@ fn classify(
                 sequence: v2.sequence(),
             },
             msg,
-            signed: is_signed && verifier.is_some(),
+            signed: is_signed && verifying,
         }),
         Err(_) => Err(Rejection::Undecodable),
     }
@@ -1690,9 +1737,13 @@ mod tests {
             link_id: 1,
             enforce: true,
         };
+        let clock = || Arc::new(SigningClock::in_memory(system_wall_clock()));
         let signed = Shared {
             endpoints: Vec::new(),
-            signer: Some(SigningData::from_config(key.config())),
+            signer: Some(Signer {
+                setup: key.clone(),
+                clock: clock(),
+            }),
             sequences: Mutex::new(HashMap::new()),
         };
         let plain = Shared {
@@ -1705,43 +1756,38 @@ mod tests {
             component_id: 1,
             sequence: 0,
         };
-        let enforcing = SigningData::from_config(key.config());
-        let lenient = SigningData::from_config(
-            Signing {
-                enforce: false,
-                ..key.clone()
-            }
-            .config(),
-        );
-        let other_key = SigningData::from_config(
-            Signing {
-                key: [8; 32],
-                ..key.clone()
-            }
-            .config(),
-        );
+        let local = SigningClock::in_memory(system_wall_clock());
+        let mut enforcing = Verifier::new(&key);
+        let mut lenient = Verifier::new(&Signing {
+            enforce: false,
+            ..key.clone()
+        });
+        let mut other_key = Verifier::new(&Signing {
+            key: [8; 32],
+            ..key.clone()
+        });
         let s = decode(&signed.encode(&h, &heartbeat()).unwrap());
         let u = decode(&plain.encode(&h, &heartbeat()).unwrap());
         assert!(matches!(
-            classify(&s, Some(&enforcing)),
+            classify(&s, Some((&mut enforcing, &local))),
             Ok(Accepted { signed: true, .. })
         ));
         assert!(matches!(
-            classify(&u, Some(&enforcing)),
+            classify(&u, Some((&mut enforcing, &local))),
             Err(Rejection::Unsigned)
         ));
         assert!(matches!(
-            classify(&u, Some(&lenient)),
+            classify(&u, Some((&mut lenient, &local))),
             Ok(Accepted { signed: false, .. })
         ));
         assert!(matches!(
-            classify(&s, Some(&other_key)),
+            classify(&s, Some((&mut other_key, &local))),
             Err(Rejection::BadSignature)
         ));
         // Replayed: the same signed frame again.
         assert!(matches!(
-            classify(&s, Some(&enforcing)),
-            Err(Rejection::BadSignature)
+            classify(&s, Some((&mut enforcing, &local))),
+            Err(Rejection::Replayed)
         ));
         assert!(matches!(
             classify(&s, None),

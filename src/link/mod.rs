@@ -14,8 +14,10 @@
 //!   `ParamId` and ArduCopter's mode numbers.
 //! - [`telemetry`]: BATTERY_STATUS, BATTERY_INFO, NAMED_VALUE_FLOAT,
 //!   STATUSTEXT and the components' HEARTBEATs.
-//! - [`signing`]: the MAVLink 2 signing key file and rust-mavlink's signing
-//!   configuration.
+//! - [`signing`]: the MAVLink 2 signing key file, signing and verifying
+//!   frames, timestamps that never go back.
+//! - [`sign_clock`]: a link's signing time, kept ahead of every timestamp
+//!   used, on disk, across restarts and clock steps.
 //! - [`tracker`]: the autopilot's heartbeat, armed state, mode, reboots,
 //!   altitude and parameters.
 //! - [`endpoint`]: `udpin` / `udpout` / `tcpin` / `tcpout` / `serial`
@@ -25,6 +27,7 @@
 pub mod endpoint;
 pub mod ids;
 pub mod messages;
+pub mod sign_clock;
 pub mod signing;
 pub mod telemetry;
 pub mod tracker;

@@ -9,17 +9,26 @@
 //! - A receiver with no signing set up accepts signed frames unverified, so
 //!   the autopilot must have the same key for signing to mean anything.
 //!
-//! Timestamps: rust-mavlink signs with the wall clock (10 µs units since
-//! 2015-01-01). A board without a real-time clock boots at 1970, and its
-//! signatures then carry timestamp 0 and up, which a peer that has seen the
-//! right time rejects as more than a minute old. [`check_signing_clock`]
-//! tells the daemon to wait for NTP/GPS time (or say why the link is
-//! silent) instead of sending frames that will be dropped.
+//! Timestamps (10 µs units since 2015-01-01) must never go backwards for
+//! one key, or a peer that remembers the stream drops the frames, and a
+//! captured frame could be replayed. A board without a real-time clock
+//! boots at 1970 and may step its clock back and forth (NTP, GPS), so the
+//! wall clock alone is not enough: [`Stamper`] takes the larger of the wall
+//! clock and the last timestamp used or accepted (the MAVLink signing
+//! guide's timestamp rules), and [`crate::link::sign_clock`] keeps a
+//! reservation ahead of it on disk so a restart starts beyond every
+//! timestamp used before. [`Verifier`] checks incoming frames: the
+//! signature, then per stream (link id, system, component) a timestamp
+//! newer than the last one accepted (a replay otherwise), and for a new
+//! stream one at most a minute older than local time.
+//! [`check_signing_clock`] tells the daemon when the wall clock was never
+//! set and nothing was stored either, so its frames may be dropped.
 
+use std::collections::HashMap;
 use std::io::Read;
 use std::path::{Path, PathBuf};
 
-use mavlink::{SigningConfig, SigningData};
+use mavlink::{MAVLinkV2MessageRaw, SigningConfig, SigningData};
 
 /// The length of a MAVLink 2 signing key.
 pub const KEY_LEN: usize = 32;
@@ -197,6 +206,178 @@ impl SigningSetup {
     }
 }
 
+/// Signature timestamp units per second (10 µs).
+pub const TIMESTAMP_UNITS_PER_S: u64 = 100_000;
+
+/// The largest timestamp the 48-bit field holds (year 2104).
+pub const MAX_TIMESTAMP: u64 = (1 << 48) - 1;
+
+/// How much older than local time a new stream's first timestamp may be
+/// (one minute, as in the MAVLink guide, pymavlink and rust-mavlink).
+pub const NEW_STREAM_WINDOW: u64 = 60 * TIMESTAMP_UNITS_PER_S;
+
+/// The signature timestamp for a wall-clock reading in Unix seconds: 0
+/// before 2015 (an unset clock) or for a non-finite reading.
+pub fn timestamp_at(now_unix_s: f64) -> u64 {
+    let since = now_unix_s - SIGNING_EPOCH_UNIX_S;
+    if since.is_finite() && since > 0.0 {
+        ((since * TIMESTAMP_UNITS_PER_S as f64) as u64).min(MAX_TIMESTAMP)
+    } else {
+        0
+    }
+}
+
+/// The Unix time a signature timestamp stands for.
+pub fn unix_s_of(timestamp: u64) -> f64 {
+    SIGNING_EPOCH_UNIX_S + timestamp as f64 / TIMESTAMP_UNITS_PER_S as f64
+}
+
+/// Local signing time: never behind the wall clock, nor behind any
+/// timestamp used or accepted before (`floor`, e.g. a stored reservation).
+/// Pure: the wall clock's timestamp is passed in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Stamper {
+    last: u64,
+}
+
+impl Stamper {
+    /// Starts at `floor`: the next timestamp is beyond it.
+    pub fn new(floor: u64) -> Self {
+        Self {
+            last: floor.min(MAX_TIMESTAMP),
+        }
+    }
+
+    /// The timestamp for the next outgoing frame: the wall clock's, or one
+    /// more than the last, whichever is later. Strictly increasing.
+    pub fn next(&mut self, wall: u64) -> u64 {
+        self.last = wall.max(self.last + 1).min(MAX_TIMESTAMP);
+        self.last
+    }
+
+    /// Local time for judging incoming timestamps.
+    pub fn now(&self, wall: u64) -> u64 {
+        wall.max(self.last)
+    }
+
+    /// A verified incoming timestamp moves local time forward (never back).
+    pub fn observe(&mut self, timestamp: u64) {
+        self.last = self.last.max(timestamp.min(MAX_TIMESTAMP));
+    }
+
+    /// The latest timestamp used or accepted.
+    pub fn last(&self) -> u64 {
+        self.last
+    }
+}
+
+/// Signs a frame serialised for signing (`serialize_message_for_signing`):
+/// link id, timestamp, then the SHA-256-48 signature.
+pub fn sign_frame(frame: &mut MAVLinkV2MessageRaw, key: &[u8; KEY_LEN], link_id: u8, ts: u64) {
+    let bytes = ts.min(MAX_TIMESTAMP).to_le_bytes();
+    frame
+        .signature_timestamp_bytes_mut()
+        .copy_from_slice(&bytes[..6]);
+    *frame.signature_link_id_mut() = link_id;
+    let mut sig = [0u8; 6];
+    frame.calculate_signature(key, &mut sig);
+    frame.signature_value_mut().copy_from_slice(&sig);
+}
+
+/// Why an incoming frame was refused by a [`Verifier`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum Refusal {
+    #[error("unsigned frame on a link that enforces signing")]
+    Unsigned,
+    #[error("wrong signature (another key, or a tampered frame)")]
+    BadSignature,
+    /// Correctly signed, but not newer than the last frame of its stream:
+    /// a replay (or a duplicate).
+    #[error("replayed: timestamp {timestamp} not after {last} on its stream")]
+    Replayed { timestamp: u64, last: u64 },
+    /// Correctly signed, first of its stream, but more than a minute older
+    /// than local time: a replay of an old capture.
+    #[error("stale: a new stream's timestamp {timestamp} is over a minute before {local}")]
+    Stale { timestamp: u64, local: u64 },
+}
+
+impl Refusal {
+    /// A properly signed frame refused for its timestamp.
+    pub fn is_replay(&self) -> bool {
+        matches!(self, Self::Replayed { .. } | Self::Stale { .. })
+    }
+}
+
+/// The receiving half of signing on one endpoint: the newest timestamp
+/// accepted per stream (link id, system id, component id). Only verified
+/// frames create streams, so the table is bounded by the key holders.
+#[derive(Clone)]
+pub struct Verifier {
+    key: [u8; KEY_LEN],
+    enforce: bool,
+    streams: HashMap<(u8, u32, u8), u64>,
+}
+
+impl std::fmt::Debug for Verifier {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Verifier")
+            .field("enforce", &self.enforce)
+            .field("streams", &self.streams.len())
+            .finish_non_exhaustive()
+    }
+}
+
+impl Verifier {
+    pub fn new(setup: &SigningSetup) -> Self {
+        Self {
+            key: setup.key,
+            enforce: setup.enforce,
+            streams: HashMap::new(),
+        }
+    }
+
+    /// Checks `frame` against local time `local` ([`Stamper::now`]).
+    /// `Ok(Some(ts))`: signed and verified, with its timestamp (for
+    /// [`Stamper::observe`]); `Ok(None)`: unsigned, accepted because
+    /// signing is not enforced. The signature is checked before the
+    /// timestamp, so a forgery always counts as [`Refusal::BadSignature`]
+    /// and a replay is a genuine frame seen again.
+    pub fn verify(
+        &mut self,
+        frame: &MAVLinkV2MessageRaw,
+        local: u64,
+    ) -> Result<Option<u64>, Refusal> {
+        if frame.incompatibility_flags() & 0x01 == 0 {
+            return if self.enforce {
+                Err(Refusal::Unsigned)
+            } else {
+                Ok(None)
+            };
+        }
+        let mut sig = [0u8; 6];
+        frame.calculate_signature(&self.key, &mut sig);
+        if sig != frame.signature_value() {
+            return Err(Refusal::BadSignature);
+        }
+        let timestamp = frame.signature_timestamp();
+        let stream = (
+            frame.signature_link_id(),
+            frame.system_id(),
+            frame.component_id(),
+        );
+        match self.streams.get(&stream) {
+            Some(&last) if timestamp <= last => return Err(Refusal::Replayed { timestamp, last }),
+            Some(_) => {}
+            None if timestamp + NEW_STREAM_WINDOW < local => {
+                return Err(Refusal::Stale { timestamp, local });
+            }
+            None => {}
+        }
+        self.streams.insert(stream, timestamp);
+        Ok(Some(timestamp))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -370,6 +551,106 @@ mod tests {
         let mut tampered = frame.clone();
         tampered[12] ^= 1;
         assert!(!accepts(&ours.data(), &tampered));
+    }
+
+    /// A heartbeat from `from` signed by us at `ts`.
+    fn stamped(key: &[u8; 32], from: Identity, link_id: u8, ts: u64) -> MAVLinkV2MessageRaw {
+        let mut raw = MAVLinkV2MessageRaw::new();
+        raw.serialize_message_for_signing(from.header(), &heartbeat(ComponentKind::Battery));
+        sign_frame(&mut raw, key, link_id, ts);
+        raw
+    }
+
+    #[test]
+    fn our_signatures_and_rust_mavlinks_agree() {
+        let setup = SigningSetup {
+            key: key(),
+            link_id: 4,
+            enforce: true,
+        };
+        let wall = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .unwrap()
+            .as_secs_f64();
+        let ts = timestamp_at(wall);
+        let raw = stamped(&setup.key, ME, 4, ts);
+        assert!(
+            accepts(&setup.data(), raw.raw_bytes()),
+            "rust-mavlink verifies ours"
+        );
+        assert_eq!(
+            (raw.signature_link_id(), raw.signature_timestamp()),
+            (4, ts)
+        );
+        let theirs = signed_frame(&setup);
+        let mut r = MavlinkReader::new(&theirs[..]);
+        let Ok(mavlink::MAVLinkMessageRaw::V2(raw)) = r.read_any_raw_message::<MavMessage>() else {
+            panic!("not a v2 frame")
+        };
+        let mut v = Verifier::new(&setup);
+        assert!(
+            matches!(v.verify(&raw, 0), Ok(Some(_))),
+            "we verify rust-mavlink's"
+        );
+    }
+
+    #[test]
+    fn the_verifier_refuses_forgeries_replays_and_old_new_streams() {
+        let setup = SigningSetup {
+            key: key(),
+            link_id: 1,
+            enforce: true,
+        };
+        let now = timestamp_at(1_765_000_000.0);
+        let mut v = Verifier::new(&setup);
+        let first = stamped(&setup.key, ME, 1, now);
+        assert_eq!(v.verify(&first, now), Ok(Some(now)));
+        // The same frame again, and an older one of the same stream.
+        assert_eq!(
+            v.verify(&first, now),
+            Err(Refusal::Replayed {
+                timestamp: now,
+                last: now
+            })
+        );
+        let older = stamped(&setup.key, ME, 1, now - 1);
+        assert!(v.verify(&older, now).unwrap_err().is_replay());
+        // A forgery with a fresh timestamp is a bad signature, not a replay.
+        let forged = stamped(&[0x5A; 32], ME, 1, now + 5);
+        assert_eq!(v.verify(&forged, now), Err(Refusal::BadSignature));
+        // A new stream (another link id) may start up to a minute back...
+        let recent = stamped(&setup.key, ME, 2, now - NEW_STREAM_WINDOW + 1);
+        assert!(v.verify(&recent, now).is_ok());
+        // ... but not a capture from longer ago.
+        let old = stamped(&setup.key, ME, 3, now - NEW_STREAM_WINDOW - 1);
+        assert!(matches!(v.verify(&old, now), Err(Refusal::Stale { .. })));
+        // Unsigned: refused when enforcing, accepted otherwise.
+        let mut plain = MAVLinkV2MessageRaw::new();
+        plain.serialize_message(ME.header(), &heartbeat(ComponentKind::Battery));
+        assert_eq!(v.verify(&plain, now), Err(Refusal::Unsigned));
+        let mut lenient = Verifier::new(&SigningSetup {
+            enforce: false,
+            ..setup.clone()
+        });
+        assert_eq!(lenient.verify(&plain, now), Ok(None));
+        assert_eq!(lenient.verify(&forged, now), Err(Refusal::BadSignature));
+    }
+
+    #[test]
+    fn the_stamper_never_goes_back() {
+        let mut s = Stamper::new(1000);
+        assert_eq!(s.next(0), 1001, "an unset clock: beyond the floor");
+        assert_eq!(s.next(5000), 5000);
+        assert_eq!(s.next(4000), 5001, "the clock stepped back");
+        s.observe(9000);
+        assert_eq!(s.now(0), 9000);
+        assert_eq!(s.next(0), 9001);
+        s.observe(10);
+        assert_eq!(s.last(), 9001);
+        assert_eq!(timestamp_at(SIGNING_EPOCH_UNIX_S - 5.0), 0);
+        assert_eq!(timestamp_at(f64::NAN), 0);
+        assert_eq!(timestamp_at(SIGNING_EPOCH_UNIX_S + 1.5), 150_000);
+        assert!((unix_s_of(150_000) - SIGNING_EPOCH_UNIX_S - 1.5).abs() < 1e-6);
     }
 
     #[test]

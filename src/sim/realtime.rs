@@ -353,6 +353,7 @@ async fn run_async(opts: &RunOptions, speedup: f64) -> Result<RealtimeResult, Re
             sim_chip: Some(chip),
             observer: Some(obs_tx),
             ephemeral: true,
+            ..Default::default()
         },
         async move {
             let _ = service_stop.await;
