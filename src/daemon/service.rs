@@ -75,6 +75,15 @@ pub enum Observation {
         sent_at: Seconds,
         sample_t: Option<Seconds>,
     },
+    /// An endpoint's rejected-input counters changed (checked once a
+    /// second): unsigned, wrongly signed, replayed frames and the rest.
+    LinkRejected {
+        endpoint: usize,
+        rejected: crate::link::endpoint::Rejected,
+    },
+    /// A message addressed to socpilot from a system not allowed to
+    /// command it was ignored (no COMMAND_ACK); `total` so far.
+    CommandRefused { system: u32, total: u64 },
 }
 
 /// Why the daemon could not start or had to stop.
@@ -226,6 +235,12 @@ struct Service {
     state_file: Option<std::path::PathBuf>,
     text_ids: StatusTextIds,
     last_sample_valid: bool,
+    policy: crate::daemon::authority::CommandPolicy,
+    refusals: crate::daemon::authority::Refusals,
+    /// Each endpoint's rejected counters when last looked at.
+    last_rejected: Vec<crate::link::endpoint::Rejected>,
+    /// When rejected signed traffic was last logged.
+    last_rejection_log: Option<Seconds>,
 }
 
 impl Service {
@@ -326,8 +341,44 @@ impl Service {
         }
     }
 
+    /// Whether `msg` is addressed to one of socpilot's components (or to
+    /// every component of its system).
+    fn addressed_to_us(&self, msg: &MavMessage) -> bool {
+        use mavlink::Message;
+        msg.target_system_id() == Some(self.companion.system.get())
+            && msg.target_component_id().is_some_and(|c| {
+                c == 0
+                    || c == ComponentId::ONBOARD_COMPUTER.get()
+                    || c == ComponentId::BATTERY.get()
+            })
+    }
+
     fn on_message(&mut self, header: &MavHeader, msg: &MavMessage) {
+        use mavlink::Message;
         let now = self.now();
+        if self.addressed_to_us(msg) && !self.policy.allows(header.system_id) {
+            if let Some(r) = self.refusals.note(
+                now,
+                header.system_id,
+                header.component_id,
+                msg.message_name(),
+            ) {
+                tracing::warn!(
+                    system = r.system,
+                    component = r.component,
+                    message = r.message,
+                    refused = r.since_last,
+                    total = r.total,
+                    "ignored a message from a system not allowed to command socpilot \
+                     (not in mavlink.command_systems); no reply sent"
+                );
+            }
+            self.observe(Observation::CommandRefused {
+                system: header.system_id,
+                total: self.refusals.total(),
+            });
+            return;
+        }
         for ev in self.tracker.update(now, header, msg) {
             match ev {
                 TrackerEvent::Connected(flavour) => self.on_autopilot_connected(flavour),
@@ -353,22 +404,11 @@ impl Service {
             }
             self.on_sample(&sample);
         }
-        if let MavMessage::COMMAND_LONG(c) = msg {
-            self.on_command(header, c);
+        match msg {
+            MavMessage::COMMAND_LONG(c) => self.on_command(header, c),
+            MavMessage::COMMAND_INT(c) => self.on_command(header, &command_int_as_long(c)),
+            _ => {}
         }
-    }
-
-    fn commands_allowed_from(&self, header: &MavHeader) -> bool {
-        let Ok(system) = u8::try_from(header.system_id) else {
-            return false;
-        };
-        system == self.companion.system.get()
-            || self
-                .settings
-                .config
-                .mavlink
-                .command_systems
-                .contains(&system)
     }
 
     fn on_command(&mut self, header: &MavHeader, c: &mavlink::dialects::common::COMMAND_LONG_DATA) {
@@ -378,15 +418,7 @@ impl Service {
         if !ours {
             return;
         }
-        if !self.commands_allowed_from(header) {
-            tracing::warn!(
-                system = header.system_id,
-                component = header.component_id,
-                command = ?c.command,
-                "command from a system not allowed to command socpilot: ignored"
-            );
-            return;
-        }
+        // Only allowed senders get here (on_message).
         let result = match c.command {
             MavCmd::MAV_CMD_REQUEST_MESSAGE => {
                 let id = c.param1 as u32;
@@ -714,7 +746,51 @@ impl Service {
         self.pipeline.kb()
     }
 
-    fn heartbeats(&self) {
+    /// Reports changes in the endpoints' rejected-input counters: to the
+    /// observer, and in the log when signed traffic was refused (a peer
+    /// with the wrong key, an attacker, a replay), at most every 10 s.
+    fn check_rejections(&mut self) {
+        let now = self.now();
+        let status = self.link.status();
+        self.last_rejected
+            .resize(status.len(), crate::link::endpoint::Rejected::default());
+        let mut signing_news = Vec::new();
+        for (i, st) in status.iter().enumerate() {
+            let (old, new) = (self.last_rejected[i], st.rejected);
+            if old == new {
+                continue;
+            }
+            self.observe(Observation::LinkRejected {
+                endpoint: i,
+                rejected: new,
+            });
+            if (new.unsigned, new.bad_signature, new.replayed, new.mavlink1)
+                != (old.unsigned, old.bad_signature, old.replayed, old.mavlink1)
+            {
+                signing_news.push((st.spec.to_string(), new));
+            }
+            self.last_rejected[i] = new;
+        }
+        let due = self
+            .last_rejection_log
+            .is_none_or(|t| now.0 - t.0 >= crate::daemon::authority::LOG_EVERY_S);
+        if !signing_news.is_empty() && due {
+            self.last_rejection_log = Some(now);
+            for (endpoint, r) in signing_news {
+                tracing::warn!(
+                    %endpoint,
+                    unsigned = r.unsigned,
+                    bad_signature = r.bad_signature,
+                    replayed = r.replayed,
+                    mavlink1 = r.mavlink1,
+                    "MAVLink frames refused (totals): unsigned, wrongly signed or replayed"
+                );
+            }
+        }
+    }
+
+    fn heartbeats(&mut self) {
+        self.check_rejections();
         self.send_from(
             self.companion,
             &telemetry::heartbeat(ComponentKind::OnboardComputer),
@@ -739,6 +815,26 @@ impl Service {
             let _ = sd_notify::notify(&[sd_notify::NotifyState::Watchdog]);
             self.samples_since_watchdog = 0;
         }
+    }
+}
+
+/// A COMMAND_INT as the COMMAND_LONG with the same parameters (x and y
+/// as plain numbers): the commands socpilot serves read only params 1–2.
+fn command_int_as_long(
+    c: &mavlink::dialects::common::COMMAND_INT_DATA,
+) -> mavlink::dialects::common::COMMAND_LONG_DATA {
+    mavlink::dialects::common::COMMAND_LONG_DATA {
+        param1: c.param1,
+        param2: c.param2,
+        param3: c.param3,
+        param4: c.param4,
+        param5: c.x as f32,
+        param6: c.y as f32,
+        param7: c.z,
+        command: c.command,
+        target_system: c.target_system,
+        target_component: c.target_component,
+        confirmation: 0,
     }
 }
 
@@ -917,6 +1013,10 @@ pub async fn run_in(
         state_file,
         text_ids: StatusTextIds::default(),
         last_sample_valid: false,
+        policy: crate::daemon::authority::CommandPolicy::new(system, &c.mavlink.command_systems),
+        refusals: crate::daemon::authority::Refusals::default(),
+        last_rejected: Vec::new(),
+        last_rejection_log: None,
         clock,
         settings: settings.clone(),
     };

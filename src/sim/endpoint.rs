@@ -29,7 +29,7 @@ use tokio::sync::{mpsc, watch};
 use tokio::time::Instant;
 
 use super::autopilot::{AutopilotCore, AutopilotSensors, AutopilotStatus};
-use crate::link::endpoint::EndpointSpec;
+use crate::link::endpoint::{EndpointSpec, Signing};
 use crate::units::Seconds;
 
 /// The world the fake autopilot flies: advanced by `dt` seconds with the
@@ -298,6 +298,7 @@ pub struct Endpoint<P> {
     status: watch::Sender<AutopilotStatus>,
     control_tx: mpsc::UnboundedSender<CoreCommand>,
     control_rx: mpsc::UnboundedReceiver<CoreCommand>,
+    signing: Option<Signing>,
 }
 
 /// At most this many physics steps per wake-up, so incoming messages are
@@ -323,7 +324,17 @@ impl<P: Plant> Endpoint<P> {
             status,
             control_tx,
             control_rx,
+            signing: None,
         })
+    }
+
+    /// Signs what it sends and verifies what it receives with `signing`'s
+    /// key and link id, as an ArduPilot with signing set up does: with
+    /// `enforce`, unsigned frames are ignored. A vehicle for the daemon's
+    /// signing tests (and a wrong-key one for the negative cases).
+    pub fn with_signing(mut self, signing: Signing) -> Self {
+        self.signing = Some(signing);
+        self
     }
 
     /// The core's status, updated after every batch of physics steps: wait
@@ -353,12 +364,13 @@ impl<P: Plant> Endpoint<P> {
             status,
             control_tx,
             mut control_rx,
+            signing,
         } = self;
         drop(control_tx);
         let describe = listen.describe();
         let (in_tx, mut in_rx) = mpsc::channel::<Frame>(config.queue_len);
         let (out_tx, out_rx) = mpsc::channel::<Frame>(config.queue_len);
-        let link = tokio::spawn(link_task(listen, in_tx, out_rx));
+        let link = tokio::spawn(link_task(listen, signing, in_tx, out_rx));
         tracing::info!(link = %describe, physics_hz = config.physics_hz, speedup = config.speedup,
             "fake autopilot {} running", core.identity());
 
@@ -512,6 +524,7 @@ enum Ended {
 /// the physics side closes its queues.
 async fn link_task(
     listen: Listen,
+    signing: Option<Signing>,
     inbound: mpsc::Sender<Frame>,
     mut outbound: mpsc::Receiver<Frame>,
 ) {
@@ -529,7 +542,7 @@ async fn link_task(
                 }
             }
         }
-        Listen::Connect(s) => return relay_via_link(s, inbound, outbound).await,
+        Listen::Connect(s) => return relay_via_link(s, signing, inbound, outbound).await,
     };
     let mut backoff = Duration::from_millis(250);
     loop {
@@ -559,6 +572,9 @@ async fn link_task(
         // Like ArduPilot, accept MAVLink 1 frames too (MAVProxy starts with
         // them); send MAVLink 2.
         conn.set_allow_recv_any_version(true);
+        if let Some(s) = &signing {
+            conn.setup_signing(Some(s.config()));
+        }
         let conn = Arc::new(conn);
         let stream = source.is_stream();
         let reader = async {
@@ -604,6 +620,7 @@ async fn link_task(
 /// does. Its frames are MAVLink 2, as the daemon's are.
 async fn relay_via_link(
     spec: String,
+    signing: Option<Signing>,
     inbound: mpsc::Sender<Frame>,
     mut outbound: mpsc::Receiver<Frame>,
 ) {
@@ -618,7 +635,10 @@ async fn relay_via_link(
     let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
     let (mut link, supervisor) = crate::link::endpoint::Link::spawn(
         vec![spec],
-        crate::link::endpoint::LinkOptions::default(),
+        crate::link::endpoint::LinkOptions {
+            signing,
+            ..Default::default()
+        },
         async move {
             let _ = stop_rx.await;
         },

@@ -166,6 +166,7 @@ impl ScriptedWorld {
                         self.max_sample_age_s = self.max_sample_age_s.max(sent_at.0 - t.0);
                     }
                 }
+                Observation::LinkRejected { .. } | Observation::CommandRefused { .. } => {}
             }
         }
     }
