@@ -217,8 +217,10 @@ fn autopilot(
 ) {
     let listen = Listen::bind("udpin:127.0.0.1:0").unwrap();
     let addr = listen.local_addr().unwrap();
-    let mut cfg = AutopilotConfig::default();
-    cfg.identity = Identity::new(SystemId(system), ComponentId::AUTOPILOT);
+    let mut cfg = AutopilotConfig {
+        identity: Identity::new(SystemId(system), ComponentId::AUTOPILOT),
+        ..Default::default()
+    };
     cfg.params.sysid_mygcs = 1;
     let ep = Endpoint::new(
         AutopilotCore::new(cfg),
