@@ -241,6 +241,8 @@ struct Service {
     last_rejected: Vec<crate::link::endpoint::Rejected>,
     /// When rejected signed traffic was last logged.
     last_rejection_log: Option<Seconds>,
+    /// Refusals counted since the last log line (logged at shutdown too).
+    unlogged_rejections: bool,
 }
 
 impl Service {
@@ -748,13 +750,13 @@ impl Service {
 
     /// Reports changes in the endpoints' rejected-input counters: to the
     /// observer, and in the log when signed traffic was refused (a peer
-    /// with the wrong key, an attacker, a replay), at most every 10 s.
-    fn check_rejections(&mut self) {
+    /// with the wrong key, an attacker, a replay): the totals at the first
+    /// refusal, then at most every 10 s, and at shutdown.
+    fn check_rejections(&mut self, final_report: bool) {
         let now = self.now();
         let status = self.link.status();
         self.last_rejected
             .resize(status.len(), crate::link::endpoint::Rejected::default());
-        let mut signing_news = Vec::new();
         for (i, st) in status.iter().enumerate() {
             let (old, new) = (self.last_rejected[i], st.rejected);
             if old == new {
@@ -767,16 +769,23 @@ impl Service {
             if (new.unsigned, new.bad_signature, new.replayed, new.mavlink1)
                 != (old.unsigned, old.bad_signature, old.replayed, old.mavlink1)
             {
-                signing_news.push((st.spec.to_string(), new));
+                self.unlogged_rejections = true;
             }
             self.last_rejected[i] = new;
         }
-        let due = self
-            .last_rejection_log
-            .is_none_or(|t| now.0 - t.0 >= crate::daemon::authority::LOG_EVERY_S);
-        if !signing_news.is_empty() && due {
+        let due = final_report
+            || self
+                .last_rejection_log
+                .is_none_or(|t| now.0 - t.0 >= crate::daemon::authority::LOG_EVERY_S);
+        if self.unlogged_rejections && due {
             self.last_rejection_log = Some(now);
-            for (endpoint, r) in signing_news {
+            self.unlogged_rejections = false;
+            for st in &status {
+                let r = st.rejected;
+                if r.unsigned + r.bad_signature + r.replayed + r.mavlink1 == 0 {
+                    continue;
+                }
+                let endpoint = st.spec.to_string();
                 tracing::warn!(
                     %endpoint,
                     unsigned = r.unsigned,
@@ -790,7 +799,7 @@ impl Service {
     }
 
     fn heartbeats(&mut self) {
-        self.check_rejections();
+        self.check_rejections(false);
         self.send_from(
             self.companion,
             &telemetry::heartbeat(ComponentKind::OnboardComputer),
@@ -1017,6 +1026,7 @@ pub async fn run_in(
         refusals: crate::daemon::authority::Refusals::default(),
         last_rejected: Vec::new(),
         last_rejection_log: None,
+        unlogged_rejections: false,
         clock,
         settings: settings.clone(),
     };
@@ -1075,6 +1085,7 @@ pub async fn run_in(
         svc.release_output();
     }
     svc.save_state();
+    svc.check_rejections(true);
     let _ = sd_notify::notify(&[sd_notify::NotifyState::Stopping]);
     // Give the link a moment to flush the last messages.
     tokio::time::sleep(Duration::from_millis(50)).await;
