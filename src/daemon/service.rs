@@ -120,17 +120,24 @@ fn check_state_dir(state_file: &std::path::Path) -> Result<(), DaemonError> {
         Some(d) if !d.as_os_str().is_empty() => d,
         _ => std::path::Path::new("."),
     };
-    tempfile::Builder::new()
-        .prefix(".socpilot-write-check.")
-        .tempfile_in(dir)
-        .map(drop)
-        .map_err(|e| {
-            DaemonError::State(format!(
-                "{}: the state directory is not writable ({e}); the state file {} could not be saved",
-                dir.display(),
-                state_file.display()
-            ))
-        })
+    // access(2), not a probe file: a kill at start-up must leave nothing.
+    let writable = std::ffi::CString::new(dir.as_os_str().as_encoded_bytes())
+        .map_err(|_| std::io::Error::from(std::io::ErrorKind::InvalidInput))
+        .and_then(|c| {
+            // SAFETY: access(2) reads the NUL-terminated path only.
+            if unsafe { libc::access(c.as_ptr(), libc::W_OK | libc::X_OK) } == 0 {
+                Ok(())
+            } else {
+                Err(std::io::Error::last_os_error())
+            }
+        });
+    writable.map_err(|e| {
+        DaemonError::State(format!(
+            "{}: the state directory is not writable ({e}); the state file {} could not be saved",
+            dir.display(),
+            state_file.display()
+        ))
+    })
 }
 
 /// Where samples reach the service from.

@@ -107,7 +107,7 @@ pub fn save_reservation(path: &Path, value: u64) -> Result<(), StoreError> {
         _ => Path::new("."),
     };
     let mut tmp = tempfile::Builder::new()
-        .prefix(".signing-timestamp.")
+        .prefix(TEMP_PREFIX)
         .suffix(".tmp")
         .tempfile_in(dir)
         .map_err(io("create a temporary file for"))?;
@@ -120,6 +120,26 @@ pub fn save_reservation(path: &Path, value: u64) -> Result<(), StoreError> {
         .map_err(io("fsync the directory of"))?;
     Ok(())
 }
+
+/// Removes temporaries a write cut short (a kill) left beside `path`.
+fn remove_stale_temporaries(path: &Path) {
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    };
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return;
+    };
+    for e in entries.flatten() {
+        let name = e.file_name();
+        let name = name.to_string_lossy();
+        if name.starts_with(TEMP_PREFIX) && name.ends_with(".tmp") {
+            let _ = std::fs::remove_file(e.path());
+        }
+    }
+}
+
+const TEMP_PREFIX: &str = ".signing-timestamp.";
 
 struct State {
     stamper: Stamper,
@@ -193,6 +213,7 @@ impl SigningClock {
     /// writable fails here, at start-up, naming the file.
     pub fn persistent(path: &Path, wall: WallClock) -> Result<Self, StoreError> {
         let stored = load_reservation(path)?.unwrap_or(0);
+        remove_stale_temporaries(path);
         let stamper = Stamper::new(stored);
         let first = stamper.now(timestamp_at(wall())).saturating_add(RESERVE);
         save_reservation(path, first)?;
