@@ -26,8 +26,9 @@ pub struct MavlinkConfig {
     /// BATTERY_STATUS.id of this pack.
     pub battery_id: u8,
     /// Systems (besides the vehicle's own) whose commands are obeyed
-    /// (MAV_CMD_REQUEST_MESSAGE and the like). Everything else is ignored
-    /// and logged.
+    /// (MAV_CMD_REQUEST_MESSAGE and the like). Anything addressed to
+    /// socpilot from another system is ignored without a reply and logged
+    /// ([`crate::daemon::authority`]).
     pub command_systems: Vec<u8>,
     /// MAVLink 2 signing; off without a key file.
     pub signing: SigningConfig,
