@@ -156,6 +156,14 @@ pub struct SimArgs {
     /// picks a free port (printed at start). Default udpin:127.0.0.1:14550.
     #[arg(long, value_name = "CONN")]
     pub listen: Option<String>,
+    /// Sign the fake autopilot's MAVLink with the key in FILE (32 raw
+    /// bytes or 64 hex digits, mode 0600) and drop unsigned frames, as a
+    /// signing ArduPilot does.
+    #[arg(long, value_name = "FILE", requires = "autopilot_only")]
+    pub signing_key: Option<PathBuf>,
+    /// The fake autopilot's link id in signed frames.
+    #[arg(long, value_name = "N", requires = "signing_key", default_value_t = 0)]
+    pub signing_link_id: u8,
     /// Fly the companion service itself (the unchanged `socpilot run`,
     /// sensor.source = "sim" on the world's pack) against the fake
     /// autopilot over UDP on loopback, in real time times --speedup,
@@ -291,13 +299,22 @@ fn sim(args: &SimArgs) -> ExitCode {
     ap_cfg.params.batt_capacity_mah = opts.settings.profile.capacity_ah() * 1000.0;
     let core = AutopilotCore::new(ap_cfg);
     let who = core.identity();
-    let endpoint = match Endpoint::new(core, world, EndpointConfig::default()) {
+    let mut endpoint = match Endpoint::new(core, world, EndpointConfig::default()) {
         Ok(e) => e,
         Err(e) => {
             eprintln!("socpilot: {e}");
             return ExitCode::FAILURE;
         }
     };
+    if let Some(path) = &args.signing_key {
+        match crate::link::signing::SigningSetup::from_key_file(path, args.signing_link_id, true) {
+            Ok(s) => endpoint = endpoint.with_signing(s),
+            Err(e) => {
+                eprintln!("socpilot: {e}");
+                return ExitCode::from(EXIT_UNAVAILABLE);
+            }
+        }
+    }
     let runtime = match tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()

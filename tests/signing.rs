@@ -476,3 +476,82 @@ fn signature_timestamps_never_go_back_across_kills_and_clock_steps() {
             .expect("the reservation is kept beside the state file");
     assert!(stored >= last);
 }
+
+#[test]
+fn the_fake_autopilot_command_signs_with_the_key_file() {
+    use std::io::BufRead;
+    let dir = tempfile::tempdir().unwrap();
+    let key = key_file(dir.path());
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_socpilot"))
+        .args(["sim", "--autopilot-only", "--listen", "udpin:127.0.0.1:0"])
+        .arg("--signing-key")
+        .arg(&key)
+        .args(["--signing-link-id", "5"])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut line = String::new();
+    std::io::BufReader::new(child.stdout.take().unwrap())
+        .read_line(&mut line)
+        .unwrap();
+    let addr: SocketAddr = line
+        .split_whitespace()
+        .find_map(|w| w.strip_prefix("udpin:"))
+        .and_then(|a| a.trim_end_matches(';').parse().ok())
+        .unwrap_or_else(|| panic!("no address in {line:?}"));
+    // A signed heartbeat from the companion makes it reply to us.
+    let sock = UdpSocket::bind("127.0.0.1:0").unwrap();
+    sock.set_read_timeout(Some(Duration::from_millis(50)))
+        .unwrap();
+    let setup = Signing {
+        key: KEY,
+        link_id: 1,
+        enforce: true,
+    };
+    let mut hello = Vec::new();
+    let me = socpilot::link::ids::Identity::new(
+        socpilot::link::ids::SystemId(1),
+        socpilot::link::ids::ComponentId::ONBOARD_COMPUTER,
+    );
+    mavlink::write_v2_msg_signed(
+        &mut hello,
+        me.header(),
+        &socpilot::link::telemetry::heartbeat(
+            socpilot::link::telemetry::ComponentKind::OnboardComputer,
+        ),
+        Some(&setup.data()),
+    )
+    .unwrap();
+    sock.send_to(&hello, addr).unwrap();
+    let mut verifier = socpilot::link::signing::Verifier::new(&setup);
+    let mut wrong = socpilot::link::signing::Verifier::new(&Signing {
+        key: [1; 32],
+        ..setup.clone()
+    });
+    let (mut verified, mut buf) = (0, [0u8; 2048]);
+    let deadline = std::time::Instant::now() + Duration::from_secs(5);
+    while verified < 5 && std::time::Instant::now() < deadline {
+        let Ok(n) = sock.recv(&mut buf) else { continue };
+        let mut r = mavlink::MavlinkReader::new(&buf[..n]);
+        while let Ok(mavlink::MAVLinkMessageRaw::V2(raw)) =
+            r.read_any_raw_message::<mavlink::dialects::common::MavMessage>()
+        {
+            assert_eq!(raw.signature_link_id(), 5);
+            assert!(
+                verifier.verify(&raw, 0).unwrap().is_some(),
+                "does not verify"
+            );
+            assert!(wrong.verify(&raw, 0).is_err());
+            verified += 1;
+        }
+    }
+    // SAFETY: kill(2) on our own child.
+    unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
+    let status = child.wait().unwrap();
+    assert!(
+        verified >= 5,
+        "{verified} signed frames from the fake autopilot"
+    );
+    assert!(status.success(), "{status:?}");
+}
