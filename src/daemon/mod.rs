@@ -2,8 +2,8 @@
 //!
 //! - [`authority`]: who may command it, and the rate-limited record of
 //!   who tried without being allowed.
-//! - [`config`]: its configuration sections ([mavlink], [sensor],
-//!   [persistence]).
+//! - [`config`]: its configuration sections (`[mavlink]`, `[sensor]`,
+//!   `[persistence]`).
 //! - [`state`]: the estimator's state saved atomically to a checksummed
 //!   file, loaded back with typed errors, and the decision whether a saved
 //!   state may be resumed after a restart.
