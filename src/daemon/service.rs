@@ -989,6 +989,11 @@ pub async fn run_in(
         LinkOptions {
             signing,
             signing_clock,
+            udp_peer_systems: Some(
+                std::iter::once(c.mavlink.system_id)
+                    .chain(c.mavlink.command_systems.iter().copied())
+                    .collect(),
+            ),
             ..LinkOptions::default()
         },
         async move {

@@ -325,6 +325,11 @@ pub struct LinkOptions {
     /// a file, see [`crate::link::sign_clock`]); `None`: the system wall
     /// clock, nothing kept.
     pub signing_clock: Option<Arc<SigningClock>>,
+    /// On `udpin` endpoints, only frames from these system ids may make
+    /// their sender the reply address; `None`: any accepted frame does.
+    /// The daemon gives its own system and its command systems, so a
+    /// stranger's datagram cannot redirect its thrust commands.
+    pub udp_peer_systems: Option<Vec<u8>>,
     /// First wait after a failure (at least 1 ms). Default 250 ms.
     pub reconnect_min: Duration,
     /// Longest wait: the back-off doubles up to it (raised to
@@ -340,6 +345,7 @@ impl Default for LinkOptions {
         Self {
             signing: None,
             signing_clock: None,
+            udp_peer_systems: None,
             reconnect_min: Duration::from_millis(250),
             reconnect_max: Duration::from_secs(5),
             send_queue: 256,
@@ -535,6 +541,7 @@ impl Link {
                     .unwrap_or_else(|| Arc::new(SigningClock::in_memory(system_wall_clock()))),
             }),
             sequences: Mutex::new(HashMap::new()),
+            udp_peer_systems: options.udp_peer_systems.clone(),
         });
         let mut tasks = Vec::with_capacity(starts.len());
         for (id, bound) in starts {
@@ -703,6 +710,8 @@ struct Shared {
     signer: Option<Signer>,
     /// The next sequence number per (system, component).
     sequences: Mutex<HashMap<(u32, u8), u8>>,
+    /// See [`LinkOptions::udp_peer_systems`].
+    udp_peer_systems: Option<Vec<u8>>,
 }
 
 impl Shared {
@@ -1366,8 +1375,14 @@ async fn session(
                 ),
                 Err(why) => (None, Some(why)),
             };
-            // For udpin, the sender of an accepted frame becomes the peer.
-            let new_peer = if is_udp_in && accepted.is_some() {
+            // For udpin, the sender of an accepted frame (from an allowed
+            // system, if any are set) becomes the peer.
+            let may_lead = accepted.as_ref().is_some_and(|r| {
+                ctx.shared.udp_peer_systems.as_ref().is_none_or(|allowed| {
+                    u8::try_from(r.header.system_id).is_ok_and(|s| allowed.contains(&s))
+                })
+            });
+            let new_peer = if is_udp_in && may_lead {
                 let from = *lock(&src);
                 let mut d = lock(&dest);
                 if from.is_some() && *d != from {
@@ -1715,6 +1730,7 @@ mod tests {
             endpoints: Vec::new(),
             signer: None,
             sequences: Mutex::new(HashMap::new()),
+            udp_peer_systems: None,
         };
         let h = |c| MavHeader {
             system_id: 7,
@@ -1745,11 +1761,13 @@ mod tests {
                 clock: clock(),
             }),
             sequences: Mutex::new(HashMap::new()),
+            udp_peer_systems: None,
         };
         let plain = Shared {
             endpoints: Vec::new(),
             signer: None,
             sequences: Mutex::new(HashMap::new()),
+            udp_peer_systems: None,
         };
         let h = MavHeader {
             system_id: 1,
