@@ -296,20 +296,28 @@ impl SigningClock {
         let wall = self.wall_timestamp();
         let mut st = lock(&self.inner.state);
         let t = st.stamper.next(wall);
-        self.renew_if_low(&mut st, t);
-        if t > st.reserved && !st.failed {
+        let deadline = std::time::Instant::now() + RESERVE_WAIT;
+        loop {
+            // Asked again after each write: a write in flight may have been
+            // for an older, smaller reservation.
+            self.renew_if_low(&mut st, t);
+            if t <= st.reserved || st.failed {
+                break;
+            }
             // The clock stepped forward past the reservation: wait for it.
-            let (guard, timeout) = self
-                .inner
-                .written
-                .wait_timeout_while(st, RESERVE_WAIT, |s| t > s.reserved && !s.failed)
-                .unwrap_or_else(|e| e.into_inner());
-            st = guard;
-            if timeout.timed_out() {
+            let left = deadline.saturating_duration_since(std::time::Instant::now());
+            if left.is_zero() {
                 tracing::error!(
                     "the signing timestamp reservation is slow to write; signing ahead of it"
                 );
+                break;
             }
+            st = self
+                .inner
+                .written
+                .wait_timeout(st, left)
+                .unwrap_or_else(|e| e.into_inner())
+                .0;
         }
         drop(st);
         t
@@ -420,6 +428,21 @@ mod tests {
         set.store((NOW + 86_400.0).to_bits(), Ordering::SeqCst);
         let t = c.next();
         assert!(load_reservation(&path).unwrap().unwrap() >= t);
+        // Step after step: each frame waits for its own write, not a timeout.
+        for day in 2..6 {
+            set.store(
+                (NOW + f64::from(day) * 86_400.0).to_bits(),
+                Ordering::SeqCst,
+            );
+            let started = std::time::Instant::now();
+            let t = c.next();
+            assert!(
+                started.elapsed() < RESERVE_WAIT / 2,
+                "{:?}",
+                started.elapsed()
+            );
+            assert!(load_reservation(&path).unwrap().unwrap() >= t);
+        }
     }
 
     #[test]
