@@ -284,6 +284,12 @@ pub fn sign_frame(frame: &mut MAVLinkV2MessageRaw, key: &[u8; KEY_LEN], link_id:
     frame.signature_value_mut().copy_from_slice(&sig);
 }
 
+/// Messages accepted unsigned even when signing is enforced: RADIO_STATUS
+/// (109), which SiK telemetry radios inject unsigned and which commands
+/// nothing (ArduPilot's and MAVProxy's unsigned-accept callbacks make the
+/// same exception).
+pub const ALWAYS_UNSIGNED: [u32; 1] = [109];
+
 /// Why an incoming frame was refused by a [`Verifier`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
 pub enum Refusal {
@@ -348,7 +354,7 @@ impl Verifier {
         local: u64,
     ) -> Result<Option<u64>, Refusal> {
         if frame.incompatibility_flags() & 0x01 == 0 {
-            return if self.enforce {
+            return if self.enforce && !ALWAYS_UNSIGNED.contains(&frame.message_id()) {
                 Err(Refusal::Unsigned)
             } else {
                 Ok(None)
@@ -628,6 +634,13 @@ mod tests {
         let mut plain = MAVLinkV2MessageRaw::new();
         plain.serialize_message(ME.header(), &heartbeat(ComponentKind::Battery));
         assert_eq!(v.verify(&plain, now), Err(Refusal::Unsigned));
+        // ... except a radio's RADIO_STATUS.
+        let mut radio = MAVLinkV2MessageRaw::new();
+        radio.serialize_message(
+            Identity::new(SystemId(51), ComponentId(68)).header(),
+            &MavMessage::RADIO_STATUS(Default::default()),
+        );
+        assert_eq!(v.verify(&radio, now), Ok(None));
         let mut lenient = Verifier::new(&SigningSetup {
             enforce: false,
             ..setup.clone()
