@@ -50,8 +50,12 @@ pub struct Runtime {
     /// Told what the service decides and sends.
     pub observer: Option<mpsc::UnboundedSender<Observation>>,
     /// Keep no state file, whatever the configuration and environment say
-    /// (a simulated pack must not overwrite a real one's state).
+    /// (a simulated pack must not overwrite a real one's state). A
+    /// signing timestamp file is kept only if configured explicitly.
     pub ephemeral: bool,
+    /// The wall clock signature timestamps follow (default: the system's),
+    /// so tests can step it back as NTP would.
+    pub wall_clock: Option<crate::link::sign_clock::WallClock>,
 }
 
 /// What an observer of the service learns.
@@ -84,6 +88,15 @@ pub enum Observation {
         command: MavCmd,
         result: Option<MavResult>,
     },
+    /// An endpoint's rejected-input counters changed (checked once a
+    /// second): unsigned, wrongly signed, replayed frames and the rest.
+    LinkRejected {
+        endpoint: usize,
+        rejected: crate::link::endpoint::Rejected,
+    },
+    /// A message addressed to socpilot from a system not allowed to
+    /// command it was ignored (no COMMAND_ACK); `total` so far.
+    CommandRefused { system: u32, total: u64 },
 }
 
 /// Why the daemon could not start or had to stop.
@@ -95,13 +108,49 @@ pub enum DaemonError {
     Link(String),
     #[error("{0}")]
     Signing(String),
+    /// The state directory (state file, signing timestamps) cannot be
+    /// written.
+    #[error("{0}")]
+    State(String),
 }
 
 impl DaemonError {
-    /// sysexits-style exit code: 69 (unavailable) for devices and links.
+    /// sysexits-style exit code: 69 (unavailable) for devices and links,
+    /// 73 (cannot create) for a state directory it cannot write.
     pub fn exit_code(&self) -> u8 {
-        69
+        match self {
+            Self::State(_) => 73,
+            _ => 69,
+        }
     }
+}
+
+/// Fails at start-up, naming the directory, when the state file could not
+/// be saved there later: better a clear refusal now than a warning at
+/// every save and a SOC lost at the next restart.
+fn check_state_dir(state_file: &std::path::Path) -> Result<(), DaemonError> {
+    let dir = match state_file.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => std::path::Path::new("."),
+    };
+    // access(2), not a probe file: a kill at start-up must leave nothing.
+    let writable = std::ffi::CString::new(dir.as_os_str().as_encoded_bytes())
+        .map_err(|_| std::io::Error::from(std::io::ErrorKind::InvalidInput))
+        .and_then(|c| {
+            // SAFETY: access(2) reads the NUL-terminated path only.
+            if unsafe { libc::access(c.as_ptr(), libc::W_OK | libc::X_OK) } == 0 {
+                Ok(())
+            } else {
+                Err(std::io::Error::last_os_error())
+            }
+        });
+    writable.map_err(|e| {
+        DaemonError::State(format!(
+            "{}: the state directory is not writable ({e}); the state file {} could not be saved",
+            dir.display(),
+            state_file.display()
+        ))
+    })
 }
 
 /// Where samples reach the service from.
@@ -206,6 +255,14 @@ struct Service {
     state_file: Option<std::path::PathBuf>,
     text_ids: StatusTextIds,
     last_sample_valid: bool,
+    policy: crate::daemon::authority::CommandPolicy,
+    refusals: crate::daemon::authority::Refusals,
+    /// Each endpoint's rejected counters when last looked at.
+    last_rejected: Vec<crate::link::endpoint::Rejected>,
+    /// When rejected signed traffic was last logged.
+    last_rejection_log: Option<Seconds>,
+    /// Refusals counted since the last log line (logged at shutdown too).
+    unlogged_rejections: bool,
 }
 
 impl Service {
@@ -253,6 +310,14 @@ impl Service {
             state_file,
             text_ids: StatusTextIds::default(),
             last_sample_valid: false,
+            policy: crate::daemon::authority::CommandPolicy::new(
+                system,
+                &c.mavlink.command_systems,
+            ),
+            refusals: crate::daemon::authority::Refusals::default(),
+            last_rejected: Vec::new(),
+            last_rejection_log: None,
+            unlogged_rejections: false,
             clock,
             settings,
         }
@@ -374,8 +439,51 @@ impl Service {
         }
     }
 
+    /// Whether `msg` is addressed to one of socpilot's components (or to
+    /// every component of its system).
+    fn addressed_to_us(&self, msg: &MavMessage) -> bool {
+        use mavlink::Message;
+        msg.target_system_id() == Some(self.companion.system.get())
+            && msg.target_component_id().is_some_and(|c| {
+                c == 0
+                    || c == ComponentId::ONBOARD_COMPUTER.get()
+                    || c == ComponentId::BATTERY.get()
+            })
+    }
+
     fn on_message(&mut self, header: &MavHeader, msg: &MavMessage) {
+        use mavlink::Message;
         let now = self.now();
+        if self.addressed_to_us(msg) && !self.policy.allows(header.system_id) {
+            if let Some(r) = self.refusals.note(
+                now,
+                header.system_id,
+                header.component_id,
+                msg.message_name(),
+            ) {
+                tracing::warn!(
+                    system = r.system,
+                    component = r.component,
+                    message = r.message,
+                    refused = r.since_last,
+                    total = r.total,
+                    "ignored a message from a system not allowed to command socpilot \
+                     (not in mavlink.command_systems); no reply sent"
+                );
+            }
+            self.observe(Observation::CommandRefused {
+                system: header.system_id,
+                total: self.refusals.total(),
+            });
+            if let MavMessage::COMMAND_LONG(c) = msg {
+                self.observe(Observation::Command {
+                    from: *header,
+                    command: c.command,
+                    result: None,
+                });
+            }
+            return;
+        }
         for ev in self.tracker.update(now, header, msg) {
             match ev {
                 TrackerEvent::Connected(flavour) => self.on_autopilot_connected(flavour),
@@ -401,22 +509,11 @@ impl Service {
             }
             self.on_sample(&sample);
         }
-        if let MavMessage::COMMAND_LONG(c) = msg {
-            self.on_command(header, c);
+        match msg {
+            MavMessage::COMMAND_LONG(c) => self.on_command(header, c),
+            MavMessage::COMMAND_INT(c) => self.on_command(header, &command_int_as_long(c)),
+            _ => {}
         }
-    }
-
-    fn commands_allowed_from(&self, header: &MavHeader) -> bool {
-        let Ok(system) = u8::try_from(header.system_id) else {
-            return false;
-        };
-        system == self.companion.system.get()
-            || self
-                .settings
-                .config
-                .mavlink
-                .command_systems
-                .contains(&system)
     }
 
     fn on_command(&mut self, header: &MavHeader, c: &mavlink::dialects::common::COMMAND_LONG_DATA) {
@@ -426,20 +523,7 @@ impl Service {
         if !ours {
             return;
         }
-        if !self.commands_allowed_from(header) {
-            tracing::warn!(
-                system = header.system_id,
-                component = header.component_id,
-                command = ?c.command,
-                "command from a system not allowed to command socpilot: ignored"
-            );
-            self.observe(Observation::Command {
-                from: *header,
-                command: c.command,
-                result: None,
-            });
-            return;
-        }
+        // Only allowed senders get here (on_message).
         let result = match c.command {
             MavCmd::MAV_CMD_REQUEST_MESSAGE => {
                 let id = c.param1 as u32;
@@ -774,7 +858,58 @@ impl Service {
         self.pipeline.kb()
     }
 
-    fn heartbeats(&self) {
+    /// Reports changes in the endpoints' rejected-input counters: to the
+    /// observer, and in the log when signed traffic was refused (a peer
+    /// with the wrong key, an attacker, a replay): the totals at the first
+    /// refusal, then at most every 10 s, and at shutdown.
+    fn check_rejections(&mut self, final_report: bool) {
+        let now = self.now();
+        let status = self.link.status();
+        self.last_rejected
+            .resize(status.len(), crate::link::endpoint::Rejected::default());
+        for (i, st) in status.iter().enumerate() {
+            let (old, new) = (self.last_rejected[i], st.rejected);
+            if old == new {
+                continue;
+            }
+            self.observe(Observation::LinkRejected {
+                endpoint: i,
+                rejected: new,
+            });
+            if (new.unsigned, new.bad_signature, new.replayed, new.mavlink1)
+                != (old.unsigned, old.bad_signature, old.replayed, old.mavlink1)
+            {
+                self.unlogged_rejections = true;
+            }
+            self.last_rejected[i] = new;
+        }
+        let due = final_report
+            || self
+                .last_rejection_log
+                .is_none_or(|t| now.0 - t.0 >= crate::daemon::authority::LOG_EVERY_S);
+        if self.unlogged_rejections && due {
+            self.last_rejection_log = Some(now);
+            self.unlogged_rejections = false;
+            for st in &status {
+                let r = st.rejected;
+                if r.unsigned + r.bad_signature + r.replayed + r.mavlink1 == 0 {
+                    continue;
+                }
+                let endpoint = st.spec.to_string();
+                tracing::warn!(
+                    %endpoint,
+                    unsigned = r.unsigned,
+                    bad_signature = r.bad_signature,
+                    replayed = r.replayed,
+                    mavlink1 = r.mavlink1,
+                    "MAVLink frames refused (totals): unsigned, wrongly signed or replayed"
+                );
+            }
+        }
+    }
+
+    fn heartbeats(&mut self) {
+        self.check_rejections(false);
         self.send_from(
             self.companion,
             &telemetry::heartbeat(ComponentKind::OnboardComputer),
@@ -799,6 +934,26 @@ impl Service {
             let _ = sd_notify::notify(&[sd_notify::NotifyState::Watchdog]);
             self.samples_since_watchdog = 0;
         }
+    }
+}
+
+/// A COMMAND_INT as the COMMAND_LONG with the same parameters (x and y
+/// as plain numbers): the commands socpilot serves read only params 1–2.
+fn command_int_as_long(
+    c: &mavlink::dialects::common::COMMAND_INT_DATA,
+) -> mavlink::dialects::common::COMMAND_LONG_DATA {
+    mavlink::dialects::common::COMMAND_LONG_DATA {
+        param1: c.param1,
+        param2: c.param2,
+        param3: c.param3,
+        param4: c.param4,
+        param5: c.x as f32,
+        param6: c.y as f32,
+        param7: c.z,
+        command: c.command,
+        target_system: c.target_system,
+        target_component: c.target_component,
+        confirmation: 0,
     }
 }
 
@@ -829,6 +984,50 @@ fn stale_limit_s(settings: &Settings) -> f64 {
 /// One staleness limit for the pipeline's gate and the telemetry.
 fn apply_stale_limit(settings: &mut Settings) {
     settings.config.safety.stale_after_ms = (stale_limit_s(settings) * 1000.0).round() as u64;
+}
+
+/// The link's signing time: from the timestamp file (configured, or beside
+/// the state file), else from the wall clock alone, said loudly. Reports
+/// an unset wall clock: harmless with a stored reservation, fatal to the
+/// link (peers drop the frames) without one.
+fn open_signing_clock(
+    cfg: &crate::daemon::config::SigningConfig,
+    state_file: Option<&std::path::Path>,
+    ephemeral: bool,
+    wall: crate::link::sign_clock::WallClock,
+) -> Result<Arc<crate::link::sign_clock::SigningClock>, DaemonError> {
+    use crate::link::sign_clock::SigningClock;
+    let file = if ephemeral {
+        cfg.timestamp_file.clone()
+    } else {
+        cfg.resolved_timestamp_file(state_file)
+    };
+    let clock = match &file {
+        Some(path) => SigningClock::persistent(path, wall.clone())
+            .map_err(|e| DaemonError::State(e.to_string()))?,
+        None => {
+            tracing::warn!(
+                "no state directory: signature timestamps are not kept across restarts,                  so a restart with the wall clock behind reuses timestamps peers reject"
+            );
+            SigningClock::in_memory(wall.clone())
+        }
+    };
+    if let Err(e) = crate::link::signing::check_signing_clock(wall()) {
+        if clock.started_from() > 0 {
+            tracing::info!(
+                stored_unix_s = crate::link::signing::unix_s_of(clock.started_from()),
+                "the wall clock was never set; signing continues from the stored timestamp"
+            );
+        } else {
+            // Peers would drop every signed frame as a replay until the
+            // clock is set (NTP, GPS time); say so loudly, keep running.
+            tracing::error!(error = %e, "signing with a wall clock that was never set");
+        }
+    }
+    if let Some(p) = clock.path() {
+        tracing::info!(file = %p.display(), "signature timestamps kept");
+    }
+    Ok(Arc::new(clock))
 }
 
 /// Wall-clock seconds since 1970, only to judge a saved state's age.
@@ -868,12 +1067,13 @@ pub async fn run_in(
         .iter()
         .map(|s| EndpointSpec::parse(s).map_err(|e| DaemonError::Link(e.to_string())))
         .collect::<Result<Vec<_>, _>>()?;
-    if c.mavlink.signing.key_file.is_some()
-        && let Err(e) = crate::link::signing::check_signing_clock(wall_unix_s())
-    {
-        // Peers would drop every signed frame as a replay until the clock
-        // is set (NTP, GPS time); say so loudly, keep running.
-        tracing::error!(error = %e, "signing with a wall clock that was never set");
+    let state_file = if runtime.ephemeral {
+        None
+    } else {
+        c.persistence.resolved_state_file()
+    };
+    if let Some(f) = &state_file {
+        check_state_dir(f)?;
     }
     let signing = match &c.mavlink.signing.key_file {
         Some(path) => Some(crate::link::endpoint::Signing {
@@ -884,6 +1084,18 @@ pub async fn run_in(
         }),
         None => None,
     };
+    let signing_clock = match &signing {
+        Some(_) => Some(open_signing_clock(
+            &c.mavlink.signing,
+            state_file.as_deref(),
+            runtime.ephemeral,
+            runtime
+                .wall_clock
+                .clone()
+                .unwrap_or_else(crate::link::sign_clock::system_wall_clock),
+        )?),
+        None => None,
+    };
     let mut feed = open_samples(&settings, clock, runtime.sim_chip)?;
     let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
     let (link, link_task) = Link::spawn(
@@ -891,17 +1103,18 @@ pub async fn run_in(
         LinkOptions {
             signing,
             reconnect_max: LINK_RECONNECT_MAX,
+            signing_clock,
+            udp_peer_systems: Some(
+                std::iter::once(c.mavlink.system_id)
+                    .chain(c.mavlink.command_systems.iter().copied())
+                    .collect(),
+            ),
             ..LinkOptions::default()
         },
         async move {
             let _ = stop_rx.await;
         },
     );
-    let state_file = if runtime.ephemeral {
-        None
-    } else {
-        c.persistence.resolved_state_file()
-    };
     let mut svc = Service::new(settings.clone(), clock, link, runtime.observer, state_file);
     // Periods on the service's clock; systemd's watchdog is wall time.
     let mut control = interval(clock.wall(1.0 / c.thrust.rate_hz.max(1.0)));
@@ -958,6 +1171,7 @@ pub async fn run_in(
         svc.release_output();
     }
     svc.save_state();
+    svc.check_rejections(true);
     let _ = sd_notify::notify(&[sd_notify::NotifyState::Stopping]);
     // Give the link a moment to flush the last messages.
     tokio::time::sleep(Duration::from_millis(50)).await;
@@ -981,7 +1195,10 @@ pub async fn run_in(
 pub struct Harness {
     runtime: tokio::runtime::Runtime,
     svc: Service,
-    verifier: Option<mavlink::SigningData>,
+    verifier: Option<(
+        std::sync::Mutex<crate::link::signing::Verifier>,
+        Arc<crate::link::sign_clock::SigningClock>,
+    )>,
     observations: mpsc::UnboundedReceiver<Observation>,
 }
 
@@ -1010,13 +1227,22 @@ impl Harness {
         let runtime = tokio::runtime::Builder::new_current_thread().build()?;
         let _entered = runtime.enter();
         apply_stale_limit(&mut settings);
-        let verifier = signing
-            .as_ref()
-            .map(|s| mavlink::SigningData::from_config(s.config()));
+        // The link's own kind of signing clock, in memory: the harness
+        // keeps no files.
+        let clock = Arc::new(crate::link::sign_clock::SigningClock::in_memory(
+            crate::link::sign_clock::system_wall_clock(),
+        ));
+        let verifier = signing.as_ref().map(|s| {
+            (
+                std::sync::Mutex::new(crate::link::signing::Verifier::new(s)),
+                clock.clone(),
+            )
+        });
         let (link, _supervisor) = Link::spawn(
             Vec::new(),
             LinkOptions {
                 signing,
+                signing_clock: Some(clock),
                 ..LinkOptions::default()
             },
             std::future::pending(),
@@ -1042,7 +1268,7 @@ impl Harness {
             verifier,
             observations,
         } = self;
-        let mut frames = FrameReader::new(bytes, verifier.as_ref());
+        let mut frames = FrameReader::new(bytes, verifier.as_ref().map(|(v, c)| (v, &**c)));
         // Reading from a slice never waits: every await completes at once.
         runtime.block_on(async {
             // A slice ends with UnexpectedEof, the only error it gives.
@@ -1083,10 +1309,6 @@ impl Harness {
     /// Whether `system` may command socpilot (its own system id or one of
     /// `mavlink.command_systems`).
     pub fn may_command(&self, system: u8) -> bool {
-        self.svc.commands_allowed_from(&MavHeader {
-            system_id: system.into(),
-            component_id: 0,
-            sequence: 0,
-        })
+        self.svc.policy.allows(system.into())
     }
 }

@@ -183,7 +183,9 @@ impl ScriptedWorld {
                         self.max_sample_age_s = self.max_sample_age_s.max(sent_at.0 - t.0);
                     }
                 }
-                Observation::Command { .. } => {}
+                Observation::Command { .. }
+                | Observation::LinkRejected { .. }
+                | Observation::CommandRefused { .. } => {}
             }
         }
         if let (Some(c), Some(rx)) = (&mut self.campaign, &mut self.gcs_events) {
@@ -426,6 +428,7 @@ async fn run_async(
             sim_chip: Some(chip),
             observer: Some(obs_tx),
             ephemeral: true,
+            ..Default::default()
         },
         async move {
             let _ = service_stop.await;
