@@ -38,12 +38,13 @@ fn a_real_time_hover_scores_like_the_lockstep_one() {
     // reaches the service as MAV_CMD_DO_CHANGE_ALTITUDE.
     let opts = hover(4.0);
     let lockstep = run(&opts).unwrap().report;
-    let rt = socpilot::sim::realtime::run(&opts, 15.0).unwrap();
+    // 10x: a debug build on a shared 2-core host still keeps up.
+    let rt = socpilot::sim::realtime::run(&opts, 10.0).unwrap();
     let (r, h) = (&rt.run.report, &rt.honesty);
     eprintln!("lockstep {lockstep:?}\nreal time {r:?}\n{h:?}");
 
     // The service really flew it over the wire.
-    assert!(h.speedup_achieved > 10.0, "{h:?}");
+    assert!(h.speedup_achieved > 8.0, "{h:?}");
     assert_eq!(
         h.altitude_targets_sent, 2,
         "take-off target and one step: {h:?}"
