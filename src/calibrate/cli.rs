@@ -86,7 +86,7 @@ pub struct DischargeArgs {
     /// What kb = 1 is: `start`, the thrust of the first seconds under load
     /// on the full pack (what a controller is tuned on), or `spline`, the
     /// fitted curve at 100 % (the paper's recipe; Table 1's spline runs
-    /// about 1 % below the first minute's thrust).
+    /// below the first seconds' thrust, 0.3 % on the simulated MaxAmps).
     #[arg(long, value_enum, default_value_t = Normalise::Start)]
     pub normalise: Normalise,
     /// Throttle of the discharge (0..1) for the profile's thrust curve;

@@ -10,8 +10,9 @@
 //! on the full pack, the state a controller is tuned in (kb = 1 there).
 //! Table 1's spline cannot follow the fast fall of the first minute (the
 //! short RC pair charging, a fraction of a percent of SOC), so its value at
-//! 100 % sits about 1 % below that; normalising by it (`Normalise::Spline`,
-//! the paper's literal recipe) leaves kb about 1 % low at every SOC.
+//! 100 % sits below that (0.3 % on the simulated MaxAmps pack); normalising
+//! by it (`Normalise::Spline`, the paper's literal recipe) leaves kb that
+//! much low at every SOC.
 
 use super::CalibrateError;
 use super::capacity::{PackEnd, charge_drawn_c, pack_end, soc_pct};
