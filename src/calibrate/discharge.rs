@@ -540,6 +540,18 @@ mod tests {
         assert!(e.to_string().contains("line 302"), "{e}");
     }
 
+    /// On a pack that drains 0.5 % a second, the full-pack thrust is
+    /// averaged over 0.25 % of SOC, not 5 s (2.5 %, 10 g lower here).
+    #[test]
+    fn the_full_pack_window_is_short_on_a_fast_pack() {
+        let s = log(1_980.0, 10.0, |soc| 600.0 + 4.0 * soc);
+        let f = fit_discharge(&s, &DischargeOptions::paper(1_980.0, 12.0)).unwrap();
+        assert_eq!(f.normalised, Normalise::Start);
+        // The first row past the spin-up is at 99.5 %: 998 g.
+        assert!((f.thrust_full_g - 998.0).abs() < 1.0, "{}", f.thrust_full_g);
+        assert!((f.kb.eval(99.5) - 1.0).abs() < 0.01, "{:?}", f.kb);
+    }
+
     /// A slight wiggle (under 1 % of full thrust) is smoothed, not refused.
     #[test]
     fn tolerates_small_dips() {

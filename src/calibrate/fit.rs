@@ -444,6 +444,32 @@ mod tests {
         assert!((segs[3].2 + 0.007).abs() < 1e-9 && (segs[3].3 - 1.7).abs() < 1e-9);
     }
 
+    /// Weights decide which points the line follows: zero weight on a
+    /// block of outliers recovers the line through the rest exactly.
+    #[test]
+    fn weighted_fit_follows_the_weighted_points() {
+        let xs: Vec<f64> = (0..=1000).map(|i| f64::from(i) / 10.0).collect();
+        let line = |x: f64| 1.5 - 0.005 * x;
+        let ys: Vec<f64> = xs
+            .iter()
+            .map(|&x| if x < 5.0 { line(x) + 0.5 } else { line(x) })
+            .collect();
+        let w: Vec<f64> = xs
+            .iter()
+            .map(|&x| if x < 5.0 { 0.0 } else { 1.0 })
+            .collect();
+        let (fit, _, tied) =
+            fit_piecewise_linear_nonincreasing(&xs, &ys, Some(&w), 0.0, 100.0, &[10.0, 50.0])
+                .unwrap();
+        for (k, v) in fit.knots.iter().zip(&fit.values) {
+            assert!((v - line(*k)).abs() < 1e-9, "{k}: {v}");
+        }
+        assert!(tied.is_empty());
+        let (plain, _, _) =
+            fit_piecewise_linear_nonincreasing(&xs, &ys, None, 0.0, 100.0, &[10.0, 50.0]).unwrap();
+        assert!(plain.values[0] > line(0.0) + 0.1, "{:?}", plain.values);
+    }
+
     #[test]
     fn piecewise_linear_is_the_least_squares_line_on_a_curve() {
         // One segment over a parabola: the LS line of x² on [0, 1] is

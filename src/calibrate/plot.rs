@@ -800,6 +800,38 @@ mod tests {
         assert!(render(&p.figure, &dir.path().join("d.pdf")).is_err());
     }
 
+    /// A square wave decimated to a few points per period keeps its
+    /// highs and lows, in time order; short or gappy series pass through.
+    #[test]
+    fn decimation_keeps_a_square_waves_envelope() {
+        let wave: Vec<(f64, f64)> = (0..100_000)
+            .map(|i| {
+                let t = f64::from(i) * 0.1;
+                (
+                    t,
+                    if (t / 60.0).floor() as i64 % 2 == 0 {
+                        900.0
+                    } else {
+                        0.0
+                    },
+                )
+            })
+            .collect();
+        let d = decimate(&wave, 4000);
+        assert!(d.len() <= 4000 && d.len() > 3000, "{}", d.len());
+        assert!(d.windows(2).all(|w| w[1].0 >= w[0].0));
+        let highs = d.iter().filter(|p| p.1 == 900.0).count();
+        let lows = d.iter().filter(|p| p.1 == 0.0).count();
+        assert!(highs > 1000 && lows > 1000, "{highs} {lows}");
+        // Striding by 25 rows (2.5 s) would also keep both levels here, but
+        // a 1-row spike survives only the min/max decimation.
+        let mut spiky: Vec<(f64, f64)> = (0..100_000).map(|i| (f64::from(i), 1.0)).collect();
+        spiky[12_345].1 = 50.0;
+        assert!(decimate(&spiky, 4000).iter().any(|p| p.1 == 50.0));
+        let short = vec![(0.0, 1.0), (1.0, f64::NAN), (2.0, 3.0)];
+        assert_eq!(decimate(&short, 4000), vec![(0.0, 1.0), (2.0, 3.0)]);
+    }
+
     #[test]
     fn splits_monitor_rows_by_battery_and_tolerates_gaps() {
         let text = "time_s,sysid,battery_id,soc_pct,voltage_v,kb,state\n\
