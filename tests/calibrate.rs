@@ -336,7 +336,15 @@ fn capacity_measures_the_state_of_health() {
 fn plot_draws_sim_and_monitor_logs() {
     let f = fixture();
     let fig = f.path("discharge-log.svg");
-    let out = ok(&["plot", s(&f.path("discharge.csv")), "-o", s(&fig)]);
+    // A title with XML's special characters: still valid XML.
+    let out = ok(&[
+        "plot",
+        s(&f.path("discharge.csv")),
+        "-o",
+        s(&fig),
+        "--title",
+        "discharge <small> & \"fast\"",
+    ]);
     for col in ["soc_true_pct", "voltage_v", "current_a", "kb", "thrust_g"] {
         assert!(out.contains(col), "{col}: {out}");
     }
