@@ -10,8 +10,9 @@
 //! on the full pack, the state a controller is tuned in (kb = 1 there).
 //! Table 1's spline cannot follow the fast fall of the first minute (the
 //! short RC pair charging, a fraction of a percent of SOC), so its value at
-//! 100 % sits about 1 % below that; normalising by it (`Normalise::Spline`,
-//! the paper's literal recipe) leaves kb about 1 % low at every SOC.
+//! 100 % sits below that (0.3 % on the simulated MaxAmps pack); normalising
+//! by it (`Normalise::Spline`, the paper's literal recipe) leaves kb that
+//! much low at every SOC.
 
 use super::CalibrateError;
 use super::capacity::{PackEnd, charge_drawn_c, pack_end, soc_pct};
@@ -537,6 +538,18 @@ mod tests {
         th[300] = 0.7;
         let e = fit_discharge(&varying, &DischargeOptions::paper(18_000.0, 12.0)).unwrap_err();
         assert!(e.to_string().contains("line 302"), "{e}");
+    }
+
+    /// On a pack that drains 0.5 % a second, the full-pack thrust is
+    /// averaged over 0.25 % of SOC, not 5 s (2.5 %, 10 g lower here).
+    #[test]
+    fn the_full_pack_window_is_short_on_a_fast_pack() {
+        let s = log(1_980.0, 10.0, |soc| 600.0 + 4.0 * soc);
+        let f = fit_discharge(&s, &DischargeOptions::paper(1_980.0, 12.0)).unwrap();
+        assert_eq!(f.normalised, Normalise::Start);
+        // The first row past the spin-up is at 99.5 %: 998 g.
+        assert!((f.thrust_full_g - 998.0).abs() < 1.0, "{}", f.thrust_full_g);
+        assert!((f.kb.eval(99.5) - 1.0).abs() < 0.01, "{:?}", f.kb);
     }
 
     /// A slight wiggle (under 1 % of full thrust) is smoothed, not refused.
