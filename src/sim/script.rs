@@ -44,6 +44,7 @@ pub struct Script {
     mode: SimMode,
     max_duration_s: Option<f64>,
     trace_interval_s: f64,
+    pulse_s: f64,
     cells: f64,
     start_soc_pct: f64,
     battery: String,
@@ -72,6 +73,7 @@ impl Script {
             mode: opts.mode,
             max_duration_s: opts.max_duration_s,
             trace_interval_s: opts.trace_interval_s,
+            pulse_s: opts.pulse_s,
             cells: f64::from(profile.cells()),
             start_soc_pct: opts.world.start_soc_pct,
             battery: format!("{} x{}", profile.name(), profile.spec.packs_parallel),
@@ -163,7 +165,7 @@ impl Script {
                     if !core.armed() {
                         let _ = core.arm(now);
                     }
-                    let on = (((t - REST_BEFORE_S) / 60.0).floor() as i64) % 2 == 0;
+                    let on = (((t - REST_BEFORE_S) / self.pulse_s).floor() as i64) % 2 == 0;
                     core.set_pilot_throttle(if on { self.pilot_throttle } else { 0.0 });
                 }
             }
@@ -201,7 +203,10 @@ impl Script {
         if reported.soc_pct.is_finite() && t >= REST_BEFORE_S {
             self.soc.add(reported.soc_pct - state.soc_pct);
         }
-        if self.trace_interval_s > 0.0 && t + 1e-12 >= self.next_trace {
+        // The end is decided first so that the row that ends the run (a
+        // discharge's first loaded row below the cutoff) is always logged.
+        self.check_end(t, state);
+        if self.trace_interval_s > 0.0 && (t + 1e-12 >= self.next_trace || self.done) {
             self.next_trace += self.trace_interval_s;
             let setpoint = match self.scenario {
                 ScenarioKind::Hover => {
@@ -227,7 +232,6 @@ impl Script {
                 setpoint,
             });
         }
-        self.check_end(t, state);
     }
 
     /// The fraction of the run done (0..1, by discharge towards the end
