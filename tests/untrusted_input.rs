@@ -674,6 +674,133 @@ proptest! {
 }
 
 // ---------------------------------------------------------------------------
+// Calibration logs (CSV)
+// ---------------------------------------------------------------------------
+
+use socpilot::calibrate::log::{LogError, Samples};
+
+/// A calibration log: columns in any order (with one the reader ignores),
+/// time strictly increasing, blank and comment lines between rows. Returns
+/// the text, the rows as (time, current, voltage, thrust) and each row's
+/// file line.
+fn calibration_log() -> impl Strategy<Value = (String, Vec<[f64; 4]>, Vec<u64>)> {
+    let row = (
+        0.001f64..10.0,
+        -5.0f64..80.0,
+        9.0f64..17.0,
+        0.0f64..2000.0,
+        0u8..8,
+    );
+    (
+        Just(vec!["time_s", "current_a", "voltage_v", "thrust_g", "kb"]).prop_shuffle(),
+        prop::collection::vec(row, 2..40),
+    )
+        .prop_map(|(header, rows)| {
+            let mut text = header.join(",") + "\n";
+            let mut line = 1u64;
+            let mut t = 0.0;
+            let mut values = Vec::new();
+            let mut lines = Vec::new();
+            for (dt, a, v, g, filler) in rows {
+                match filler {
+                    0 => {
+                        text.push('\n');
+                        line += 1;
+                    }
+                    1 => {
+                        text.push_str("# a note\n");
+                        line += 1;
+                    }
+                    _ => {}
+                }
+                t += dt;
+                let cell = |name: &str| match name {
+                    "time_s" => t.to_string(),
+                    "current_a" => a.to_string(),
+                    "voltage_v" => v.to_string(),
+                    "thrust_g" => g.to_string(),
+                    _ => "1.25".to_string(),
+                };
+                text += &(header.iter().map(|h| cell(h)).collect::<Vec<_>>().join(",") + "\n");
+                line += 1;
+                values.push([t, a, v, g]);
+                lines.push(line);
+            }
+            (text, values, lines)
+        })
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 64, ..ProptestConfig::default() })]
+
+    /// A well-formed log reads back exactly, with every row's file line.
+    #[test]
+    fn calibration_logs_read_back_exactly((text, rows, lines) in calibration_log()) {
+        let s = Samples::read(text.as_bytes(), "log.csv", true).unwrap();
+        prop_assert_eq!(&s.lines, &lines);
+        for (i, r) in rows.iter().enumerate() {
+            prop_assert_eq!(
+                [s.time_s[i], s.current_a[i], s.voltage_v[i], s.thrust_g.as_ref().unwrap()[i]],
+                *r
+            );
+        }
+    }
+
+    /// One cell spoiled (text, empty, NaN, infinite) or one row cut short:
+    /// refused, naming the row's line (and the column for a bad cell).
+    #[test]
+    fn a_spoiled_calibration_log_names_the_line(
+        (text, _rows, lines) in calibration_log(),
+        row in any::<prop::sample::Index>(),
+        column in 0usize..4,
+        junk in prop_oneof![
+            Just(""), Just("NaN"), Just("inf"), Just("-inf"), Just("1.2.3"), Just("ten"),
+        ],
+        cut in any::<bool>(),
+    ) {
+        let mut file: Vec<String> = text.lines().map(str::to_string).collect();
+        let i = row.index(lines.len());
+        let line = lines[i];
+        let target = &mut file[(line - 1) as usize];
+        let mut cells: Vec<String> = target.split(',').map(str::to_string).collect();
+        let header: Vec<&str> = text.lines().next().unwrap().split(',').collect();
+        let name = ["time_s", "current_a", "voltage_v", "thrust_g"][column];
+        let at = header.iter().position(|h| *h == name).unwrap();
+        if cut {
+            cells.pop();
+        } else {
+            cells[at] = junk.to_string();
+        }
+        *target = cells.join(",");
+        let spoiled = file.join("\n") + "\n";
+        match Samples::read(spoiled.as_bytes(), "log.csv", true) {
+            Err(LogError::NotANumber { line: l, column_no, .. }) => {
+                prop_assert!(!cut);
+                prop_assert_eq!((l, column_no), (line, at + 1));
+            }
+            Err(LogError::Malformed { line: l, .. }) => {
+                prop_assert!(cut);
+                prop_assert_eq!(l, line);
+            }
+            // A lost time cell, or a spoiled time: time no longer increases.
+            Err(LogError::NonMonotoneTime { line: l, .. }) => prop_assert_eq!(l, line),
+            other => prop_assert!(false, "{:?}", other),
+        }
+    }
+
+    /// Anything at all: read or refused with the file named, never a panic.
+    #[test]
+    fn arbitrary_csv_never_panics(
+        text in "[a-z_,0-9.#\n\"e+-]{0,300}",
+        thrust in any::<bool>(),
+    ) {
+        if let Err(e) = Samples::read(text.as_bytes(), "log.csv", thrust) {
+            prop_assert!(e.to_string().starts_with("log.csv"), "{}", e);
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------
 // Seed corpora for the fuzz targets
 // ---------------------------------------------------------------------------
 
