@@ -46,22 +46,13 @@ else
 fi
 
 targets=("$@")
-features=()
-if [[ -f "${repo}/src/calibrate/log.rs" ]]; then
-  features=(--features calibrate)
-fi
 if [[ ${#targets[@]} -eq 0 ]]; then
-  targets=(mavlink config profile)
-  if [[ ${#features[@]} -gt 0 ]]; then
-    targets+=(calibration_csv)
-  else
-    echo "== calibration_csv skipped: src/calibrate/log.rs is not on this branch yet"
-  fi
+  targets=(mavlink config profile calibration_csv)
 fi
 
 # Release build with debug assertions: overflow checks and debug_assert!s
 # are part of what is being tested.
-flags=(-O -a "${features[@]}")
+flags=(-O -a)
 cd "${fuzz}"
 echo "== cargo fuzz build ${flags[*]}"
 cargo "${toolchain[@]}" fuzz build "${flags[@]}"

@@ -1,8 +1,8 @@
-//! Property tests for what socpilot reads from outside: MAVLink bytes (through
-//! the daemon's own frame reader and handlers, `service::Harness`), the
-//! configuration, and pack profiles. The fuzz targets in fuzz/ drive the same
-//! entry points with libFuzzer; these keep CI exercising them with structured
-//! random input at a modest case count.
+//! Property tests for what socpilot reads from outside: MAVLink bytes
+//! (through the daemon's own frame reader and handlers, `service::Harness`),
+//! the configuration, pack profiles and calibration logs. The fuzz targets in
+//! fuzz/ drive the same entry points with libFuzzer; these keep CI exercising
+//! them with structured random input at a modest case count.
 //!
 //! `cargo test --test untrusted_input -- --ignored write_fuzz_seeds` rewrites
 //! the seed corpora under fuzz/corpus/ from the same generators.

@@ -1,7 +1,6 @@
 //! The calibration log reader (`socpilot::calibrate::log`): CSV with a
-//! header, as `socpilot sim --csv` writes and a bench logger records.
-//! Built only with the `calibrate` feature, which run.sh turns on once
-//! src/calibrate/log.rs exists on the branch being fuzzed.
+//! header, as `socpilot sim --csv` writes and a bench logger records, read
+//! by `socpilot calibrate` and `socpilot plot`.
 //!
 //! The first byte picks what is read: a calibration log with or without
 //! thrust (every cell finite, time increasing) or a plot's columns (gaps
