@@ -38,7 +38,7 @@ pub const EXIT_UNAVAILABLE: u8 = 69;
 /// Battery-aware companion service: LiPo state of charge and kb(SOC) thrust
 /// compensation over MAVLink.
 #[derive(Debug, Parser)]
-#[command(name = "socpilot", version, about, long_about = None)]
+#[command(name = "socpilot", version = concat!(env!("CARGO_PKG_VERSION"), " (git ", env!("SOCPILOT_GIT_REV"), ")"), about, long_about = None)]
 pub struct Cli {
     #[command(subcommand)]
     pub command: Command,
