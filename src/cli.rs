@@ -92,6 +92,10 @@ pub enum Command {
         #[arg(long, value_name = "FILE")]
         config: Option<PathBuf>,
     },
+    /// Ground-station monitor: show every battery heard on a MAVLink
+    /// endpoint (SOC, voltage, current, charge state, faults, kb, age), as a
+    /// live table, text lines, JSON or CSV.
+    Monitor(crate::monitor::MonitorArgs),
 }
 
 /// `socpilot sim` options.
@@ -152,6 +156,15 @@ pub struct SimArgs {
     /// picks a free port (printed at start). Default udpin:127.0.0.1:14550.
     #[arg(long, value_name = "CONN")]
     pub listen: Option<String>,
+    /// Fly the companion service itself (the unchanged `socpilot run`,
+    /// sensor.source = "sim" on the world's pack) against the fake
+    /// autopilot over UDP on loopback, in real time times --speedup,
+    /// instead of the lockstep loop.
+    #[arg(long, conflicts_with = "autopilot_only")]
+    pub realtime: bool,
+    /// Simulated seconds per wall-clock second for --realtime (1–200).
+    #[arg(long, value_name = "N", requires = "realtime", default_value_t = crate::sim::realtime::DEFAULT_SPEEDUP)]
+    pub speedup: f64,
 }
 
 /// Where `socpilot sim --autopilot-only` listens without `--listen`.
@@ -188,6 +201,22 @@ pub enum BenchWhich {
         #[arg(long)]
         json: bool,
     },
+    /// Latency from a sample to its BATTERY_STATUS on the wire: the
+    /// service on the simulated chip, a ground station on loopback UDP.
+    Latency {
+        /// Seconds to measure (after 2 s of warm-up).
+        #[arg(long, default_value_t = 30.0)]
+        duration_s: f64,
+        /// Sampler rate.
+        #[arg(long, default_value_t = 512.0)]
+        rate_hz: f64,
+        /// BATTERY_STATUS rate.
+        #[arg(long, default_value_t = 10.0)]
+        battery_hz: f64,
+        /// Print JSON instead of a table.
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 /// Runs the parsed command line.
@@ -205,6 +234,12 @@ pub fn run(cli: Cli) -> ExitCode {
                 start_soc,
                 json,
             } => bench_accuracy(seed, rate_hz, start_soc, json),
+            BenchWhich::Latency {
+                duration_s,
+                rate_hz,
+                battery_hz,
+                json,
+            } => bench_latency(duration_s, rate_hz, battery_hz, json),
         },
         Command::Probe {
             config,
@@ -214,6 +249,7 @@ pub fn run(cli: Cli) -> ExitCode {
         } => probe(config.as_deref(), sim, count, interval_ms),
         Command::Sim(args) => sim(&args),
         Command::Run { config } => run_daemon(config.as_deref()),
+        Command::Monitor(args) => crate::monitor::run(&args),
     }
 }
 
@@ -410,6 +446,33 @@ fn profiles(file: Option<&Path>) -> ExitCode {
     };
     let text: String = list.iter().map(|p| profile_line(p) + "\n").collect();
     emit(&text)
+}
+
+fn bench_latency(duration_s: f64, rate_hz: f64, battery_hz: f64, json: bool) -> ExitCode {
+    use crate::bench::latency::{LatencyConfig, LatencyError, render, run};
+    let cfg = LatencyConfig {
+        duration_s,
+        sample_rate_hz: rate_hz,
+        battery_status_hz: battery_hz,
+    };
+    match run(&cfg) {
+        Ok(r) if json => match serde_json::to_string_pretty(&r) {
+            Ok(s) => emit(&(s + "\n")),
+            Err(e) => {
+                eprintln!("socpilot: {e}");
+                ExitCode::FAILURE
+            }
+        },
+        Ok(r) => emit(&render(&r)),
+        Err(e @ LatencyError::Invalid(_)) => {
+            eprintln!("socpilot: bench latency: {e}");
+            ExitCode::from(2)
+        }
+        Err(e) => {
+            eprintln!("socpilot: bench latency: {e}");
+            ExitCode::FAILURE
+        }
+    }
 }
 
 fn bench_accuracy(seed: u64, rate_hz: f64, start_soc: f64, json: bool) -> ExitCode {
@@ -704,7 +767,38 @@ fn sim_scenario(args: &SimArgs) -> ExitCode {
                 b.set_position((f * 1000.0) as u64);
             }
         };
-        let result = crate::sim::scenario::run_with_progress(&opts, &mut on_progress);
+        let result = if args.realtime {
+            if let Some(b) = &bar {
+                b.set_message(format!(
+                    "{} {} (real time)",
+                    args.scenario.name(),
+                    mode.name()
+                ));
+                b.enable_steady_tick(std::time::Duration::from_millis(200));
+            }
+            match crate::sim::realtime::run(&opts, args.speedup) {
+                Ok(r) => {
+                    for p in r.honesty.problems() {
+                        eprintln!("socpilot: sim: warning: {} mode: {p}", mode.name());
+                    }
+                    Ok(r.run)
+                }
+                Err(
+                    e @ (crate::sim::realtime::RealtimeError::Scenario(_)
+                    | crate::sim::realtime::RealtimeError::Speedup(_)),
+                ) => Err(e.to_string()),
+                Err(e) => {
+                    if let Some(b) = &bar {
+                        b.finish_and_clear();
+                    }
+                    eprintln!("socpilot: sim: {e}");
+                    return ExitCode::from(69);
+                }
+            }
+        } else {
+            crate::sim::scenario::run_with_progress(&opts, &mut on_progress)
+                .map_err(|e| e.to_string())
+        };
         if let Some(b) = &bar {
             b.finish_and_clear();
         }
