@@ -1,15 +1,25 @@
 //! Real BATTERY_STATUS payloads for the ArduPilot bridge's tests
-//! (tests/ardupilot/run.sh): socpilot's own builder
-//! (`link::telemetry::battery_status`) and the mavlink crate's MAVLink 2
-//! serialisation, trailing-zero truncation included, for a handful of
-//! states. Prints a Lua chunk returning one table per case: the wire
-//! header values, the payload as hex exactly as it went on the wire, and
-//! every field as socpilot set it, so the Lua side can check its decoder
-//! field by field and its BattMonitorScript_State against the inputs here.
+//! (tests/ardupilot/run.sh), from two sources:
+//!
+//! - socpilot's own builder (`link::telemetry::battery_status`) and the
+//!   mavlink crate's MAVLink 2 serialisation, trailing-zero truncation
+//!   included, for states a bench run does not reach (cells, 14S, a split
+//!   pack voltage, stale data, faults);
+//! - frames the running service (`daemon::service::run_in`, simulated
+//!   sensor, clock at 20x) sent to a UDP socket on loopback, captured
+//!   byte for byte and decoded by the mavlink crate.
+//!
+//! Prints a Lua chunk returning one table per case: the wire header
+//! values, the payload as hex exactly as it went on the wire, and every
+//! field (as socpilot set it, or as the mavlink crate decoded the captured
+//! frame), so the Lua side can check its decoder field by field and its
+//! BattMonitorScript_State against them.
 //!
 //! Usage: cargo run --example battery_status_payloads > cases.lua
 
 use std::fmt::Write as _;
+use std::net::UdpSocket;
+use std::time::{Duration, Instant};
 
 use mavlink::dialects::common::{BATTERY_STATUS_DATA, MavMessage};
 use socpilot::battery::estimator::{
@@ -17,6 +27,10 @@ use socpilot::battery::estimator::{
 };
 use socpilot::battery::model::{Mismatch, PackModel, PackState};
 use socpilot::battery::profile::Profile;
+use socpilot::config::Config;
+use socpilot::daemon::config::SensorSource;
+use socpilot::daemon::service::{Runtime, run_in};
+use socpilot::hw::clock::MonotonicClock;
 use socpilot::link::ids::{ComponentId, Identity, SystemId};
 use socpilot::link::telemetry::{BatteryReport, DataHealth, battery_status};
 use socpilot::sample::Sample;
@@ -210,35 +224,148 @@ fn main() {
             cell_volts: case.cells.as_deref(),
             data: case.data,
         });
-        let MavMessage::BATTERY_STATUS(ref d) = msg else {
-            unreachable!("battery_status builds BATTERY_STATUS")
-        };
         let mut header = Identity::new(SystemId(SYSTEM_ID), ComponentId::BATTERY).header();
         header.sequence = seq as u8;
         let mut frame = Vec::new();
         mavlink::write_v2_msg(&mut frame, header, &msg).expect("serialise");
-        // MAVLink 2 frame: STX, len, incompat, compat, seq, sysid, compid,
-        // msgid (3 bytes), payload, checksum (2 bytes).
-        assert_eq!(frame[0], 0xFD, "MAVLink 2 frame");
-        let len = usize::from(frame[1]);
-        let payload = &frame[10..10 + len];
-        let checksum = u16::from_le_bytes([frame[10 + len], frame[11 + len]]);
-        let msgid = u32::from_le_bytes([frame[7], frame[8], frame[9], 0]);
-        writeln!(
-            out,
-            "  {{ name = {:?}, sysid = {}, compid = {}, seq = {}, msgid = {msgid}, \
-             len = {len}, checksum = {checksum},\n    payload = \"{}\",\n    fields = {} }},",
-            case.name,
-            frame[5],
-            frame[6],
-            frame[4],
-            hex(payload),
-            fields(d),
-        )
-        .expect("write to a String");
+        write_case(&mut out, case.name, &frame, &msg);
+    }
+    for (name, frame) in daemon_frames() {
+        // The oracle for these: the mavlink crate's decoding of the bytes.
+        let mut reader = mavlink::MavlinkReader::new(&frame[..]);
+        let (_, msg) = reader
+            .read_any_message::<MavMessage>()
+            .expect("a captured frame decodes");
+        write_case(&mut out, name, &frame, &msg);
     }
     out.push_str("}\n");
     print!("{out}");
+}
+
+/// One case: header values, payload and fields of the MAVLink 2 `frame`.
+fn write_case(out: &mut String, name: &str, frame: &[u8], msg: &MavMessage) {
+    let MavMessage::BATTERY_STATUS(d) = msg else {
+        panic!("{name}: not a BATTERY_STATUS")
+    };
+    // MAVLink 2 frame: STX, len, incompat, compat, seq, sysid, compid,
+    // msgid (3 bytes), payload, checksum (2 bytes).
+    assert_eq!(frame[0], 0xFD, "{name}: MAVLink 2 frame");
+    let len = usize::from(frame[1]);
+    let payload = &frame[10..10 + len];
+    let checksum = u16::from_le_bytes([frame[10 + len], frame[11 + len]]);
+    let msgid = u32::from_le_bytes([frame[7], frame[8], frame[9], 0]);
+    writeln!(
+        out,
+        "  {{ name = {name:?}, sysid = {}, compid = {}, seq = {}, msgid = {msgid}, \
+         incompat = {}, compat = {}, len = {len}, checksum = {checksum},\n    payload = \"{}\",\n    fields = {} }},",
+        frame[5],
+        frame[6],
+        frame[4],
+        frame[2],
+        frame[3],
+        hex(payload),
+        fields(d),
+    )
+    .expect("write to a String");
+}
+
+/// The service on its simulated sensor (a full pack resting for 10 s, then
+/// a hover load), clock at 20x, sending to a socket of ours: its
+/// BATTERY_STATUS frames from the battery component, as received. Picks
+/// the first, the first with a SOC, the first under load and the last with a voltage.
+fn daemon_frames() -> Vec<(&'static str, Vec<u8>)> {
+    const SPEEDUP: f64 = 20.0;
+    let gcs = UdpSocket::bind("127.0.0.1:0").expect("bind loopback");
+    gcs.set_read_timeout(Some(Duration::from_millis(50)))
+        .expect("timeout");
+    let mut s = Config::defaults();
+    s.config.sensor.source = SensorSource::Sim;
+    s.config.mavlink.endpoints = vec![format!("udpout:{}", gcs.local_addr().expect("addr"))];
+    s.config.mavlink.system_id = SYSTEM_ID;
+    s.config.sampling.rate_hz = 50.0;
+    // Staleness limits are service time: at 20x, the defaults would be
+    // 10 ms of wall time, less than a busy machine's scheduling delays.
+    s.config.sampling.stale_after_ms = 4000;
+    s.config.safety.stale_after_ms = 4000;
+    let runtime = Runtime {
+        clock: Some(MonotonicClock::scaled(Instant::now(), SPEEDUP)),
+        ephemeral: true,
+        ..Runtime::default()
+    };
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
+        .enable_all()
+        .build()
+        .expect("tokio runtime");
+    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+    let service = rt.spawn(run_in(s, runtime, async move {
+        let _ = stopped.await;
+    }));
+
+    // Until 25 s of service time after the load starts at 10 s.
+    let until = Instant::now() + Duration::from_secs_f64(35.0 / SPEEDUP);
+    let mut frames: Vec<Vec<u8>> = Vec::new();
+    let mut buf = [0u8; 2048];
+    while Instant::now() < until {
+        let Ok(n) = gcs.recv(&mut buf) else { continue };
+        let mut rest = &buf[..n];
+        // Every MAVLink 2 frame in the datagram, signed or not.
+        while rest.len() >= 12 && rest[0] == 0xFD {
+            let len = 12 + usize::from(rest[1]) + if rest[2] & 1 != 0 { 13 } else { 0 };
+            let frame = &rest[..len.min(rest.len())];
+            let msgid = u32::from_le_bytes([frame[7], frame[8], frame[9], 0]);
+            if msgid == 147 && frame[6] == ComponentId::BATTERY.0 {
+                frames.push(frame.to_vec());
+            }
+            rest = &rest[frame.len()..];
+        }
+    }
+    let _ = stop.send(());
+    rt.block_on(service)
+        .expect("service task")
+        .expect("service runs");
+
+    assert!(!frames.is_empty(), "no BATTERY_STATUS from the service");
+    let decoded: Vec<BATTERY_STATUS_DATA> = frames
+        .iter()
+        .map(|f| {
+            let mut reader = mavlink::MavlinkReader::new(&f[..]);
+            match reader.read_any_message::<MavMessage>() {
+                Ok((_, MavMessage::BATTERY_STATUS(d))) => d,
+                other => panic!("captured frame does not decode: {other:?}"),
+            }
+        })
+        .collect();
+    let first = |what: &str, pred: &dyn Fn(&BATTERY_STATUS_DATA) -> bool| {
+        decoded.iter().position(pred).unwrap_or_else(|| {
+            panic!(
+                "no captured BATTERY_STATUS {what} in {} frames",
+                frames.len()
+            )
+        })
+    };
+    let picks = [
+        ("daemon_first", 0),
+        (
+            "daemon_soc",
+            first("with a SOC", &|d| d.battery_remaining >= 0),
+        ),
+        (
+            "daemon_load",
+            first("under load", &|d| d.current_battery > 500),
+        ),
+        (
+            "daemon_last",
+            decoded
+                .iter()
+                .rposition(|d| d.voltages[0] != u16::MAX)
+                .expect("a frame with a voltage"),
+        ),
+    ];
+    picks
+        .into_iter()
+        .map(|(name, i)| (name, frames[i].clone()))
+        .collect()
 }
 
 fn hex(bytes: &[u8]) -> String {

@@ -37,12 +37,16 @@ check() { # check DESCRIPTION COMMAND...
 }
 
 # --- cargo-deb ---------------------------------------------------------------
+# Installed once into target/tools (its build kept in target/tools/build), so
+# a re-run starts at once and nothing outside the work tree changes.
+tools="${PWD}/target/tools"
+export PATH="${tools}/bin:${PATH}"
 if [ "$(cargo deb --version 2>/dev/null || true)" != "cargo-deb ${CARGO_DEB_VERSION}" ]; then
-  echo "== installing cargo-deb ${CARGO_DEB_VERSION}"
-  # A clear failure when crates.io cannot be reached, before a long install.
-  cargo info "cargo-deb@${CARGO_DEB_VERSION}" >/dev/null
-  cargo install cargo-deb --version "${CARGO_DEB_VERSION}" --locked
+  echo "== cargo install cargo-deb ${CARGO_DEB_VERSION} --root target/tools"
+  cargo install cargo-deb --version "${CARGO_DEB_VERSION}" --locked \
+    --root "${tools}" --target-dir "${tools}/build"
 fi
+echo "$(command -v cargo-deb): $(cargo deb --version)"
 
 # --- build -------------------------------------------------------------------
 out=target/debian

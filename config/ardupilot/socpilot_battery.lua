@@ -108,23 +108,29 @@ end
 -- Decoding -------------------------------------------------------------
 
 --- Header and payload of the mavlink_message_t that mavlink:receive_chan
---- returns. Two layouts exist: 291 bytes with a one-byte sysid (payload at
---- byte 13) and, with MAVLink 2.1, 299 bytes with a four-byte sysid
---- (payload at 16). The payload is cut to its length byte and zero-filled
---- to the full message: MAVLink 2 drops trailing zero bytes on the wire,
---- and what lies past the length in the structure is not this message's.
---- Returns nil for anything that is not a plausible message.
+--- returns. Two layouts exist (as in ArduPilot's modules/MAVLink/
+--- mavlink_msgs.lua): 291 bytes with a one-byte sysid (payload at byte 13)
+--- and, on firmware with MAVLink 2.1's 32-bit system ids, 298 bytes with a
+--- four-byte sysid (payload at 16) and an extended target in the last four
+--- bytes. The payload is cut to its length byte and zero-filled to the full
+--- message: MAVLink 2 drops trailing zero bytes on the wire, and what lies
+--- past the length in the structure is not this message's. Returns nil for
+--- anything that is not a plausible message, or one with incompatibility
+--- flags this script does not know.
 local function split_message(msg)
   if type(msg) ~= "string" or #msg < 291 then
     return nil
   end
-  local magic, len = string.byte(msg, 3, 4)
+  local magic, len, incompat = string.byte(msg, 3, 5)
   if magic ~= 0xFD and magic ~= 0xFE then
+    return nil
+  end
+  if magic == 0xFD and (incompat & 0xF8) ~= 0 then
     return nil
   end
   local h = { len = len }
   local ofs
-  if #msg >= 299 then
+  if #msg >= 298 then
     h.seq = string.byte(msg, 7)
     h.sysid = string.unpack("<I4", msg, 8)
     h.compid = string.byte(msg, 12)

@@ -83,8 +83,9 @@ local function fromhex(h)
 end
 
 --- The mavlink_message_t that mavlink:receive_chan hands a script, for a
---- case. o: layout (291 or 299), fill (byte past the payload), sysid,
---- compid, msgid, magic, len, payload (bytes).
+--- case. o: layout (291, or 298 with MAVLink 2.1's 32-bit sysid and
+--- extended target), fill (byte past the payload), sysid, compid, msgid,
+--- magic, incompat, len, payload (bytes).
 local function struct(case, o)
   o = o or {}
   local payload = o.payload or fromhex(case.payload)
@@ -94,12 +95,13 @@ local function struct(case, o)
   local sysid, compid = o.sysid or case.sysid, o.compid or case.compid
   local msgid, magic = o.msgid or case.msgid, o.magic or 0xFD
   local sig = string.pack("<I2", case.checksum) .. string.rep("\0", 13)
+  local incompat = o.incompat or case.incompat or 0
   if (o.layout or 291) == 291 then
-    return string.pack("<I2BBBBBBBI3", case.checksum, magic, len, 0, 0, case.seq,
+    return string.pack("<I2BBBBBBBI3", case.checksum, magic, len, incompat, 0, case.seq,
       sysid, compid, msgid) .. body .. sig
   end
-  return string.pack("<I2BBBBBI4BI3", case.checksum, magic, len, 0, 0, case.seq,
-    sysid, compid, msgid) .. body .. sig .. string.pack("<I4B", 0, 0)
+  return string.pack("<I2BBBBBI4BI3", case.checksum, magic, len, incompat, 0, case.seq,
+    sysid, compid, msgid) .. body .. sig .. string.pack("<I4", 0)
 end
 
 --- The script loaded in a fresh mock; returns the hook table, the mock
@@ -156,7 +158,8 @@ end
 
 test("every case was generated", function()
   for _, n in ipairs({ "flight", "cells", "cell_unreadable", "cells14", "split", "no_sample",
-    "stale", "faults", "truncated_base", "estimator" }) do
+    "stale", "faults", "truncated_base", "estimator",
+    "daemon_first", "daemon_soc", "daemon_load", "daemon_last" }) do
     assert(cases[n], "missing case " .. n)
     eq(cases[n].msgid, 147, n .. " msgid")
     eq(cases[n].compid, 180, n .. " compid")
@@ -168,7 +171,7 @@ end)
 
 local T = load()
 for _, c in ipairs(cases_list) do
-  for _, layout in ipairs({ 291, 299 }) do
+  for _, layout in ipairs({ 291, 298 }) do
     for _, fill in ipairs({ 0x00, 0xAA }) do
       test(string.format("decode %s (%d-byte struct, fill 0x%02X)", c.name, layout, fill), function()
         local h, payload = T.split_message(struct(c, { layout = layout, fill = fill }))
@@ -184,6 +187,31 @@ for _, c in ipairs(cases_list) do
     end
   end
 end
+
+--- MAVLink's X.25 checksum over the wire header after STX, the payload and
+--- the message's CRC_EXTRA (BATTERY_STATUS: 154).
+local function wire_crc(c)
+  local bytes = string.pack("<BBBBBBI3", c.len, c.incompat, c.compat, c.seq, c.sysid,
+    c.compid, c.msgid) .. fromhex(c.payload) .. string.char(154)
+  local crc = 0xFFFF
+  for i = 1, #bytes do
+    local tmp = string.byte(bytes, i) ~ (crc & 0xFF)
+    tmp = (tmp ~ (tmp << 4)) & 0xFF
+    crc = ((crc >> 8) ~ (tmp << 8) ~ (tmp << 3) ~ (tmp >> 4)) & 0xFFFF
+  end
+  return crc
+end
+
+for _, c in ipairs(cases_list) do
+  test("wire checksum of " .. c.name .. " (header and payload are what was sent)", function()
+    eq(wire_crc(c), c.checksum, "X.25 + CRC_EXTRA")
+  end)
+end
+
+test("unknown incompatibility flags: not decoded", function()
+  eq(T.split_message(struct(cases.flight, { incompat = 0x08 })), nil, "flag 0x08")
+  assert(T.split_message(struct(cases.flight, { incompat = 0x01 })), "signed (0x01) is fine")
+end)
 
 test("decode a MAVLink 1 frame (no extensions on the wire)", function()
   local full = fromhex(cases.flight.payload) .. string.rep("\0", 54)
@@ -316,6 +344,54 @@ test("every hand-over passes the binding's argument checks", function()
   assert(#calls >= #names - 1, "hand-overs: " .. #calls)
 end)
 
+-- The running daemon's own frames ------------------------------------------
+
+--- What the script must hand over for a message with fields `f` (pack
+--- voltage only, as the daemon sends), BATT_CAPACITY 5000, SOCP_MAH_SRC 0.
+local function expect_from_fields(s, f, what)
+  eq(s.healthy, f.charge_state ~= 5, what .. " healthy")
+  near(s.voltage, f.voltages[1] / 1000, 1e-9, what .. " voltage = voltages[0]")
+  eq(s.cell_count, 0, what .. " no cells")
+  if f.current_battery == -1 then
+    is_nan(s.current_amps, what .. " current unknown")
+  else
+    near(s.current_amps, f.current_battery / 100, 1e-9, what .. " current")
+  end
+  if f.battery_remaining >= 0 then
+    eq(s.capacity_remaining_pct, f.battery_remaining, what .. " SOC")
+    near(s.consumed_mah, 5000 * (100 - f.battery_remaining) / 100, 1e-9, what .. " mAh")
+  else
+    eq(s.capacity_remaining_pct, 255, what .. " SOC not provided")
+  end
+end
+
+for _, n in ipairs({ "daemon_first", "daemon_soc", "daemon_load", "daemon_last" }) do
+  test("the daemon's frame " .. n .. ": handed over as sent", function()
+    local c = cases[n]
+    local calls = feed({ n })
+    if c.fields.voltages[1] == 65535 then
+      eq(#calls, 0, "no voltage yet: nothing handed over")
+      return
+    end
+    eq(#calls, 1, "one hand-over")
+    expect_from_fields(calls[1], c.fields, n)
+  end)
+end
+
+test("the daemon's frames in order: a full pack, then a hover load", function()
+  local calls = feed({ "daemon_first", "daemon_soc", "daemon_load", "daemon_last" })
+  local soc, load, last = calls[#calls - 2], calls[#calls - 1], calls[#calls]
+  eq(soc.capacity_remaining_pct, cases.daemon_soc.fields.battery_remaining, "SOC")
+  assert(soc.capacity_remaining_pct >= 95, "a full simulated pack: " .. soc.capacity_remaining_pct)
+  assert(load.current_amps > 5, "hover current: " .. load.current_amps)
+  assert(last.voltage < soc.voltage, "the voltage sags under load")
+  assert(last.capacity_remaining_pct <= soc.capacity_remaining_pct, "SOC does not rise")
+  for i, s in ipairs(calls) do
+    eq(s.healthy, true, "healthy " .. i)
+    assert(s.voltage > 4 * 3.3 and s.voltage < 4 * 4.25, "4S voltage: " .. s.voltage)
+  end
+end)
+
 -- Which messages are taken ----------------------------------------------
 
 test("registers BATTERY_STATUS", function()
@@ -363,7 +439,7 @@ test("SOCP_SYSID = 0 follows the vehicle's system id", function()
   eq(#ap.calls, 1, "system 7 is")
   -- MAV_SYSID (newer firmware) wins over SYSID_THISMAV.
   local _, ap2, step2 = load({ SYSID_THISMAV = 7, MAV_SYSID = 9 })
-  ap2.push(struct(cases.flight, { sysid = 9, layout = 299 }))
+  ap2.push(struct(cases.flight, { sysid = 9, layout = 298 }))
   step2()
   eq(#ap2.calls, 1, "MAV_SYSID")
   -- An explicit SOCP_SYSID.
