@@ -77,6 +77,7 @@ for t in "${targets[@]}"; do
     rustup target add "$t"
   fi
 done
+. packaging/cargo-deb.sh
 echo "tools ready in $(since "$t0") s"
 
 # --- build and run -----------------------------------------------------------

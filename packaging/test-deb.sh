@@ -4,26 +4,28 @@
 # scripts, and the installed files against their sources; then runs the
 # packaged binary from the unpacked tree. Fails on anything missing.
 #
-# Usage: packaging/test-deb.sh [--target TRIPLE] [--no-build] [--install]
+# Usage: packaging/test-deb.sh [--target TRIPLE] [--no-build] [--chroot]
 #   --target   package a cross build (packaging/cross-build.sh builds it)
 #   --no-build package the binary already in target/ (cargo deb --no-build)
-#   --install  also dpkg -i the package on THIS machine (root), check the
-#              user, groups, state directory and conffile, then remove and
-#              purge it and delete the user and groups it created
-# Installs cargo-deb (pinned) from crates.io when it is missing. Not part of
-# .ci/run: a cold release build takes minutes.
+#   --chroot   also install it in a throwaway Debian 12 root (mmdebstrap
+#              minbase, cached as target/debroot/bookworm-minbase.tar):
+#              dpkg -i, the user, its groups, the conffile, the state
+#              directory, socpilot --version / config check / run as the
+#              user socpilot, then remove (conffile kept) and purge (all
+#              gone). Needs root; this machine's own system is not touched.
+# Installs cargo-deb (pinned) from crates.io into target/tools when it is
+# missing. Not part of .ci/run: a cold release build takes minutes.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-CARGO_DEB_VERSION=3.8.0
 target=""
 build_flag=()
-install=0
+chroot=0
 while [ $# -gt 0 ]; do
   case "$1" in
     --target) target="$2"; shift 2 ;;
     --no-build) build_flag=(--no-build); shift ;;
-    --install) install=1; shift ;;
+    --chroot) chroot=1; shift ;;
     *) echo "unknown argument: $1" >&2; exit 2 ;;
   esac
 done
@@ -37,16 +39,7 @@ check() { # check DESCRIPTION COMMAND...
 }
 
 # --- cargo-deb ---------------------------------------------------------------
-# Installed once into target/tools (its build kept in target/tools/build), so
-# a re-run starts at once and nothing outside the work tree changes.
-tools="${PWD}/target/tools"
-export PATH="${tools}/bin:${PATH}"
-if [ "$(cargo deb --version 2>/dev/null || true)" != "cargo-deb ${CARGO_DEB_VERSION}" ]; then
-  echo "== cargo install cargo-deb ${CARGO_DEB_VERSION} --root target/tools"
-  cargo install cargo-deb --version "${CARGO_DEB_VERSION}" --locked \
-    --root "${tools}" --target-dir "${tools}/build"
-fi
-echo "$(command -v cargo-deb): $(cargo deb --version)"
+. packaging/cargo-deb.sh
 
 # --- build -------------------------------------------------------------------
 out=target/debian
@@ -62,7 +55,7 @@ deb=$(ls "${out}"/socpilot_*.deb)
 echo "package: ${deb} ($(stat -c %s "${deb}") bytes)"
 
 work=$(mktemp -d)
-trap 'rm -rf "${work}"' EXIT
+trap 'rm -rf --one-file-system "${work}"' EXIT
 
 # --- control fields ----------------------------------------------------------
 echo "== dpkg-deb -I"
@@ -225,50 +218,85 @@ fi
 check "packaged config check on /etc/socpilot/socpilot.toml" \
   "${runner[@]}" "${bin}" config check "${root}/etc/socpilot/socpilot.toml"
 
-# --- optional: install, remove and purge on this machine --------------------------
-if [ "${install}" = 1 ]; then
-  echo "== dpkg -i (this machine)"
-  if dpkg -s socpilot >/dev/null 2>&1; then
-    fail "socpilot is already installed here; not touching it"
-  else
-    had_user=0; had_i2c=0
-    getent passwd socpilot >/dev/null && had_user=1
-    getent group i2c >/dev/null && had_i2c=1
-    if dpkg -i "${deb}"; then
-      pass "dpkg -i"
-      check "installed socpilot --version" /usr/bin/socpilot --version
-      check "installed config check" /usr/bin/socpilot config check /etc/socpilot/socpilot.toml
-      check "user socpilot exists, no login shell" \
-        bash -c "getent passwd socpilot | grep -q ':/var/lib/socpilot:/usr/sbin/nologin$'"
-      check "socpilot is in i2c and dialout" \
-        bash -c "id -nG socpilot | tr ' ' '\n' | grep -qx i2c && id -nG socpilot | tr ' ' '\n' | grep -qx dialout"
-      check "conffile registered" \
-        bash -c "dpkg-query -W -f='\${Conffiles}' socpilot | grep -q '/etc/socpilot/socpilot.toml'"
-      if [ -d /run/systemd/system ]; then
-        check "state directory /var/lib/socpilot 0700 socpilot" \
-          test "$(stat -c '%a %U' /var/lib/socpilot 2>/dev/null)" = "700 socpilot"
-      else
-        echo "(no systemd running here: tmpfiles.d and the unit are not exercised)"
-      fi
-      echo "# edited" >>/etc/socpilot/socpilot.toml
-      dpkg -r socpilot
-      check "remove keeps the edited conffile" grep -q '^# edited' /etc/socpilot/socpilot.toml
-      check "remove takes the binary" test ! -e /usr/bin/socpilot
-      # What a run leaves (created here when no systemd made the directory).
-      mkdir -p /var/lib/socpilot && echo '{}' >/var/lib/socpilot/state.json
-      dpkg --purge socpilot
-      check "purge takes the conffile" test ! -e /etc/socpilot/socpilot.toml
-      check "purge takes the state directory" test ! -e /var/lib/socpilot
-    else
-      fail "dpkg -i ${deb}"
-      dpkg --purge socpilot >/dev/null 2>&1 || true
-    fi
-    # Leave the machine as it was.
-    [ "${had_user}" = 0 ] && getent passwd socpilot >/dev/null && userdel socpilot
-    getent group socpilot >/dev/null && [ "${had_user}" = 0 ] && groupdel socpilot
-    [ "${had_i2c}" = 0 ] && getent group i2c >/dev/null && groupdel i2c
-    true
+# --- optional: install, remove and purge in a throwaway Debian root ----------------
+if [ "${chroot}" = 1 ] && [ -n "${target}" ] && [ "${want_arch}" != "$(dpkg --print-architecture)" ]; then
+  echo "(--chroot: a ${want_arch} package does not install in this machine's root; skipped)"
+elif [ "${chroot}" = 1 ]; then
+  echo "== dpkg -i in a throwaway Debian root (chroot; this machine's system is not touched)"
+  cache=target/debroot/bookworm-minbase.tar
+  if [ ! -f "${cache}" ]; then
+    command -v mmdebstrap >/dev/null 2>&1 || {
+      apt-get update -qq
+      DEBIAN_FRONTEND=noninteractive apt-get install -y --no-install-recommends mmdebstrap
+    }
+    mkdir -p target/debroot
+    # What the package depends on beyond minbase: a systemd-sysusers and
+    # -tmpfiles, and deb-systemd-helper for the unit's state.
+    mmdebstrap --variant=minbase --format=tar \
+      --include=systemd-standalone-sysusers,systemd-standalone-tmpfiles,init-system-helpers \
+      bookworm "${cache}.partial" http://deb.debian.org/debian
+    mv "${cache}.partial" "${cache}"
   fi
+  croot="${work}/root-chroot"
+  mkdir "${croot}"
+  tar -C "${croot}" -xf "${cache}"
+  cp "${deb}" "${croot}/tmp/socpilot.deb"
+  # Nothing is mounted into the root, so removing it cannot reach the host.
+  in_root() { chroot "${croot}" /usr/bin/env -i PATH=/usr/sbin:/usr/bin:/sbin:/bin "$@"; }
+  as_socpilot() { chroot --userspec=socpilot:socpilot "${croot}" /usr/bin/env -i PATH=/usr/bin:/bin "$@"; }
+  if in_root dpkg -i /tmp/socpilot.deb >"${work}/dpkg-i.log" 2>&1; then
+    pass "dpkg -i socpilot.deb (its dependencies from the root: $(in_root dpkg-query -W -f='${Version}' systemd-standalone-sysusers) standalone sysusers)"
+  else
+    fail "dpkg -i socpilot.deb"
+  fi
+  sed 's/^/   | /' "${work}/dpkg-i.log"
+  check "dpkg: install ok installed" \
+    test "$(in_root dpkg-query -W -f='${Status}' socpilot)" = "install ok installed"
+  check "conffile registered" \
+    bash -c "chroot '${croot}' dpkg-query -W -f='\${Conffiles}' socpilot | grep -q '/etc/socpilot/socpilot.toml'"
+  pw=$(in_root getent passwd socpilot || true)
+  echo "   passwd: ${pw}"
+  check "system user socpilot (uid < 1000), home /var/lib/socpilot, no login shell" \
+    bash -c "[[ '${pw}' =~ ^socpilot:x:([0-9]+):[0-9]+:[^:]*:/var/lib/socpilot:/usr/sbin/nologin$ ]] && [ \${BASH_REMATCH[1]} -lt 1000 ]"
+  groups=$(in_root id -nG socpilot || true)
+  echo "   groups: ${groups}"
+  check "socpilot is in i2c and dialout" \
+    bash -c "tr ' ' '\n' <<<'${groups}' | grep -qx i2c && tr ' ' '\n' <<<'${groups}' | grep -qx dialout"
+  check "unit installed, not enabled" \
+    bash -c "test -f '${croot}/usr/lib/systemd/system/socpilot.service' && ! find '${croot}/etc/systemd' -name socpilot.service 2>/dev/null | grep -q ."
+  # At boot systemd-tmpfiles-setup creates the state directory; do it here.
+  in_root systemd-tmpfiles --create socpilot.conf
+  check "tmpfiles.d: /var/lib/socpilot 700 socpilot:socpilot" \
+    test "$(stat -c '%a %U:%G' "${croot}/var/lib/socpilot" 2>/dev/null)" = "700 socpilot:socpilot"
+  check "as socpilot: socpilot --version" as_socpilot /usr/bin/socpilot --version
+  check "as socpilot: config check /etc/socpilot/socpilot.toml" \
+    as_socpilot /usr/bin/socpilot config check /etc/socpilot/socpilot.toml
+  # The service as its user on the simulated sensor (loopback, a port of
+  # its own), saving its state where the unit's StateDirectory= points.
+  printf '[sensor]\nsource = "sim"\n[mavlink]\nendpoints = ["udpin:127.0.0.1:0"]\n[persistence]\nsave_interval_s = 0.5\n' \
+    >"${croot}/tmp/sim.toml"
+  chmod 644 "${croot}/tmp/sim.toml"
+  if timeout --preserve-status -s TERM 3 chroot --userspec=socpilot:socpilot "${croot}" \
+    /usr/bin/env -i PATH=/usr/bin:/bin STATE_DIRECTORY=/var/lib/socpilot \
+    /usr/bin/socpilot run --config /tmp/sim.toml >"${work}/run.log" 2>&1; then
+    pass "as socpilot: socpilot run 3 s, SIGTERM, exit 0"
+  else
+    fail "as socpilot: socpilot run: $(tail -5 "${work}/run.log")"
+  fi
+  check "as socpilot: state saved in /var/lib/socpilot, owned by socpilot" \
+    test "$(stat -c '%U' "${croot}/var/lib/socpilot/state.json" 2>/dev/null)" = socpilot
+  echo "# edited" >>"${croot}/etc/socpilot/socpilot.toml"
+  in_root dpkg -r socpilot >"${work}/dpkg-r.log" 2>&1 || fail "dpkg -r: $(cat "${work}/dpkg-r.log")"
+  check "remove keeps the edited conffile" grep -q '^# edited' "${croot}/etc/socpilot/socpilot.toml"
+  check "remove takes the binary and the unit" \
+    bash -c "test ! -e '${croot}/usr/bin/socpilot' && test ! -e '${croot}/usr/lib/systemd/system/socpilot.service'"
+  check "remove keeps the state" test -e "${croot}/var/lib/socpilot/state.json"
+  in_root dpkg --purge socpilot >"${work}/dpkg-purge.log" 2>&1 || fail "dpkg --purge: $(cat "${work}/dpkg-purge.log")"
+  check "purge takes the conffile" test ! -e "${croot}/etc/socpilot/socpilot.toml"
+  check "purge takes the state directory" test ! -e "${croot}/var/lib/socpilot"
+  check "dpkg: not installed after purge" \
+    bash -c "! chroot '${croot}' dpkg-query -W -f='\${Status}' socpilot 2>/dev/null | grep -q installed"
+  rm -rf --one-file-system "${croot}"
 fi
 
 echo

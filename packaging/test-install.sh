@@ -3,13 +3,13 @@
 # names the git revision; from a copy of the sources without .git (what a
 # tarball gives) it says "unknown", and SOCPILOT_GIT_REV overrides both.
 #
-# Builds into target/install-check (kept, so a re-run is incremental) and
-# installs into temporary roots. Not part of .ci/run: release builds take
-# minutes.
+# Builds in this tree's target/ (the release build packaging/test-deb.sh
+# and cross-build.sh use, so a re-run is incremental) and installs into
+# temporary roots. Not part of .ci/run: a cold release build takes minutes.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-export CARGO_TARGET_DIR="${PWD}/target/install-check"
+export CARGO_TARGET_DIR="${PWD}/target"
 work=$(mktemp -d)
 trap 'rm -rf "${work}"' EXIT
 errors=0
