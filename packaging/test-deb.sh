@@ -264,10 +264,13 @@ elif [ "${chroot}" = 1 ]; then
     bash -c "tr ' ' '\n' <<<'${groups}' | grep -qx i2c && tr ' ' '\n' <<<'${groups}' | grep -qx dialout"
   check "unit installed, not enabled" \
     bash -c "test -f '${croot}/usr/lib/systemd/system/socpilot.service' && ! find '${croot}/etc/systemd' -name socpilot.service 2>/dev/null | grep -q ."
-  # At boot systemd-tmpfiles-setup creates the state directory; do it here.
-  in_root systemd-tmpfiles --create socpilot.conf
-  check "tmpfiles.d: /var/lib/socpilot 700 socpilot:socpilot" \
-    test "$(stat -c '%a %U:%G' "${croot}/var/lib/socpilot" 2>/dev/null)" = "700 socpilot:socpilot"
+  # At boot systemd-tmpfiles-setup creates the state directory; do it here
+  # (this machine's systemd-tmpfiles on the root: the chroot has no /proc).
+  systemd-tmpfiles --root="${croot}" --create socpilot.conf
+  # Owners by number: the names are the root's, not this machine's.
+  ids="$(in_root id -u socpilot):$(in_root id -g socpilot)"
+  check "tmpfiles.d: /var/lib/socpilot 700 socpilot:socpilot (${ids})" \
+    test "$(stat -c '%a %u:%g' "${croot}/var/lib/socpilot" 2>/dev/null)" = "700 ${ids}"
   check "as socpilot: socpilot --version" as_socpilot /usr/bin/socpilot --version
   check "as socpilot: config check /etc/socpilot/socpilot.toml" \
     as_socpilot /usr/bin/socpilot config check /etc/socpilot/socpilot.toml
@@ -283,9 +286,19 @@ elif [ "${chroot}" = 1 ]; then
   else
     fail "as socpilot: socpilot run: $(tail -5 "${work}/run.log")"
   fi
-  check "as socpilot: state saved in /var/lib/socpilot, owned by socpilot" \
-    test "$(stat -c '%U' "${croot}/var/lib/socpilot/state.json" 2>/dev/null)" = socpilot
+  check "as socpilot: state saved in /var/lib/socpilot, owned by socpilot, mode 600" \
+    test "$(stat -c '%a %u:%g' "${croot}/var/lib/socpilot/state.json" 2>/dev/null)" = "600 ${ids}"
   echo "# edited" >>"${croot}/etc/socpilot/socpilot.toml"
+  # An upgrade (here: the same version again) keeps the user and the edits.
+  if in_root dpkg -i /tmp/socpilot.deb </dev/null >"${work}/dpkg-i2.log" 2>&1; then
+    pass "dpkg -i again (upgrade path: postinst configure with the old version)"
+  else
+    fail "dpkg -i again: $(cat "${work}/dpkg-i2.log")"
+  fi
+  check "upgrade keeps the edited conffile" grep -q '^# edited' "${croot}/etc/socpilot/socpilot.toml"
+  check "upgrade keeps the user's ids (${ids})" \
+    test "$(in_root id -u socpilot):$(in_root id -g socpilot)" = "${ids}"
+  check "upgrade keeps the state" test -e "${croot}/var/lib/socpilot/state.json"
   in_root dpkg -r socpilot >"${work}/dpkg-r.log" 2>&1 || fail "dpkg -r: $(cat "${work}/dpkg-r.log")"
   check "remove keeps the edited conffile" grep -q '^# edited' "${croot}/etc/socpilot/socpilot.toml"
   check "remove takes the binary and the unit" \
