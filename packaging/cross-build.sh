@@ -81,8 +81,11 @@ done
 echo "tools ready in $(since "$t0") s"
 
 # --- build and run -----------------------------------------------------------
-native_version=$(cargo run --quiet --locked --release -- --version)
-cargo run --quiet --locked --release -- sim --scenario bench --battery zippy-5000-4s --json \
+crate_version=$(sed -n 's/^version = "\(.*\)"/\1/p' Cargo.toml | head -1)
+# The paper's thrust-stand scenario in set-point mode: a whole discharge,
+# a real computation to compare across builds.
+bench=(sim --scenario bench --battery zippy-5000-4s --mode setpoint --json)
+cargo run --quiet --locked --release -- "${bench[@]}" \
   | sed -E 's/,"wall_s":[^,}]*//' >target/native-bench.json
 summary=()
 for t in "${targets[@]}"; do
@@ -106,8 +109,9 @@ for t in "${targets[@]}"; do
   tr0=$(now)
   version=$("${run[@]}" --version)
   echo "qemu: ${version}"
-  if [ "$version" != "$native_version" ]; then
-    echo "FAIL: $t reports '${version}', the native build '${native_version}'" >&2
+  # The revision is the tree's at build time (a commit meanwhile moves it).
+  if ! grep -Eqx "socpilot ${crate_version//./\\.} \(git [0-9a-f]{7,}(-dirty)?\)" <<<"$version"; then
+    echo "FAIL: $t reports '${version}', want 'socpilot ${crate_version} (git REV)'" >&2
     exit 1
   fi
   "${run[@]}" config check config/socpilot.toml && echo
@@ -115,7 +119,7 @@ for t in "${targets[@]}"; do
   # A real computation under emulation: the paper's thrust-stand scenario,
   # whose figures (full precision, wall-clock time left out) must match the
   # native build's.
-  "${run[@]}" sim --scenario bench --battery zippy-5000-4s --json \
+  "${run[@]}" "${bench[@]}" \
     | sed -E 's/,"wall_s":[^,}]*//' >"target/$t/bench.json"
   if cmp -s "target/$t/bench.json" target/native-bench.json; then
     echo "bench figures bit-identical to the native build's"
