@@ -82,9 +82,9 @@ echo "tools ready in $(since "$t0") s"
 
 # --- build and run -----------------------------------------------------------
 crate_version=$(sed -n 's/^version = "\(.*\)"/\1/p' Cargo.toml | head -1)
-# The paper's thrust-stand scenario in set-point mode: a whole discharge,
+# The paper's thrust-stand scenario in rc mode (kb-scaled throttle): a whole discharge,
 # a real computation to compare across builds.
-bench=(sim --scenario bench --battery zippy-5000-4s --mode setpoint --json)
+bench=(sim --scenario bench --battery zippy-5000-4s --mode rc --json)
 cargo run --quiet --locked --release -- "${bench[@]}" \
   | sed -E 's/,"wall_s":[^,}]*//' >target/native-bench.json
 summary=()
