@@ -198,7 +198,9 @@ if command -v systemd-analyze >/dev/null 2>&1; then
   fi
   exposure=$(systemd-analyze security --offline=yes --root="${root}" socpilot.service 2>/dev/null \
     | sed -n 's/.*Overall exposure level for socpilot.service: \(.*\)/\1/p' | sed 's/\x1b\[[0-9;]*m//g')
-  echo "systemd-analyze security --offline: ${exposure:-not available}"
+  echo "systemd-analyze security --offline --root: ${exposure:-not available}"
+  check "packaged unit's exposure level ${exposure%% *} <= 2.0 (packaging/check-unit-security.sh)" \
+    awk -v s="${exposure%% *}" 'BEGIN { exit !(s != "" && s <= 2.0) }' 
 fi
 
 # --- the packaged binary -------------------------------------------------------------
