@@ -302,11 +302,14 @@ fn daemon_frames() -> Vec<(&'static str, Vec<u8>)> {
         let _ = stopped.await;
     }));
 
-    // Until 25 s of service time after the load starts at 10 s.
-    let until = Instant::now() + Duration::from_secs_f64(35.0 / SPEEDUP);
+    // Until 20 fresh frames under load (10 s of service time at 2 Hz) have
+    // come, however slowly a busy machine runs the service; at most 20 s.
+    let deadline = Instant::now() + Duration::from_secs(20);
     let mut frames: Vec<Vec<u8>> = Vec::new();
+    let mut decoded: Vec<BATTERY_STATUS_DATA> = Vec::new();
     let mut buf = [0u8; 2048];
-    while Instant::now() < until {
+    let loaded = |d: &BATTERY_STATUS_DATA| d.current_battery > 500 && d.voltages[0] != u16::MAX;
+    while Instant::now() < deadline && decoded.iter().filter(|d| loaded(d)).count() < 20 {
         let Ok(n) = gcs.recv(&mut buf) else { continue };
         let mut rest = &buf[..n];
         // Every MAVLink 2 frame in the datagram, signed or not.
@@ -315,6 +318,11 @@ fn daemon_frames() -> Vec<(&'static str, Vec<u8>)> {
             let frame = &rest[..len.min(rest.len())];
             let msgid = u32::from_le_bytes([frame[7], frame[8], frame[9], 0]);
             if msgid == 147 && frame[6] == ComponentId::BATTERY.0 {
+                let mut reader = mavlink::MavlinkReader::new(frame);
+                match reader.read_any_message::<MavMessage>() {
+                    Ok((_, MavMessage::BATTERY_STATUS(d))) => decoded.push(d),
+                    other => panic!("captured frame does not decode: {other:?}"),
+                }
                 frames.push(frame.to_vec());
             }
             rest = &rest[frame.len()..];
@@ -324,18 +332,8 @@ fn daemon_frames() -> Vec<(&'static str, Vec<u8>)> {
     rt.block_on(service)
         .expect("service task")
         .expect("service runs");
-
     assert!(!frames.is_empty(), "no BATTERY_STATUS from the service");
-    let decoded: Vec<BATTERY_STATUS_DATA> = frames
-        .iter()
-        .map(|f| {
-            let mut reader = mavlink::MavlinkReader::new(&f[..]);
-            match reader.read_any_message::<MavMessage>() {
-                Ok((_, MavMessage::BATTERY_STATUS(d))) => d,
-                other => panic!("captured frame does not decode: {other:?}"),
-            }
-        })
-        .collect();
+
     let first = |what: &str, pred: &dyn Fn(&BATTERY_STATUS_DATA) -> bool| {
         decoded.iter().position(pred).unwrap_or_else(|| {
             panic!(
