@@ -84,6 +84,15 @@ pub enum Command {
     /// and autopilot over a whole discharge, side by side with the
     /// baselines. `--autopilot-only` serves the fake autopilot alone.
     Sim(SimArgs),
+    /// Characterise a pack from bench logs: kb(SOC) and the thrust curve,
+    /// the OCV table, the capacity; writes a pack profile.
+    Calibrate {
+        #[command(subcommand)]
+        action: crate::calibrate::cli::CalibrateCommand,
+    },
+    /// Plot a sim or monitor CSV log (SOC, voltage, current, kb, thrust or
+    /// altitude over time) to .svg or .png.
+    Plot(crate::calibrate::cli::PlotArgs),
     /// The companion service: sample the pack, estimate SOC, send
     /// BATTERY_STATUS and the kb-scaled thrust command over MAVLink until
     /// SIGTERM or SIGINT.
@@ -126,6 +135,10 @@ pub struct SimArgs {
     /// Cut the scenario short after M simulated minutes.
     #[arg(long, value_name = "M")]
     pub duration_min: Option<f64>,
+    /// The square scenario's load-on time and rest time, each, s (the
+    /// paper's minute; shorter for a small pack, so it gets enough rests).
+    #[arg(long, value_name = "S", default_value_t = 60.0)]
+    pub pulse_s: f64,
     /// The pack exactly as its profile, and sensors without gain or offset
     /// errors.
     #[arg(long)]
@@ -156,6 +169,14 @@ pub struct SimArgs {
     /// picks a free port (printed at start). Default udpin:127.0.0.1:14550.
     #[arg(long, value_name = "CONN")]
     pub listen: Option<String>,
+    /// Sign the fake autopilot's MAVLink with the key in FILE (32 raw
+    /// bytes or 64 hex digits, mode 0600) and drop unsigned frames, as a
+    /// signing ArduPilot does.
+    #[arg(long, value_name = "FILE", requires = "autopilot_only")]
+    pub signing_key: Option<PathBuf>,
+    /// The fake autopilot's link id in signed frames.
+    #[arg(long, value_name = "N", requires = "signing_key", default_value_t = 0)]
+    pub signing_link_id: u8,
     /// Fly the companion service itself (the unchanged `socpilot run`,
     /// sensor.source = "sim" on the world's pack) against the fake
     /// autopilot over UDP on loopback, in real time times --speedup,
@@ -217,6 +238,26 @@ pub enum BenchWhich {
         #[arg(long)]
         json: bool,
     },
+    /// The soak: the service flying the real-time SITL for hours of
+    /// simulated time with I2C faults injected at random; per fault class
+    /// the stop and recovery times, SOC continuity, memory and descriptors.
+    Soak {
+        /// Simulated minutes to fly.
+        #[arg(long, default_value_t = 120.0)]
+        sim_min: f64,
+        /// Simulated seconds per wall second.
+        #[arg(long, default_value_t = crate::sim::realtime::DEFAULT_SPEEDUP)]
+        speedup: f64,
+        /// Seed of the world and of the fault plan.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Mean simulated seconds between faults.
+        #[arg(long, default_value_t = 60.0)]
+        mean_gap_s: f64,
+        /// Print JSON (every fault's record) instead of the table.
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 /// Runs the parsed command line.
@@ -240,6 +281,13 @@ pub fn run(cli: Cli) -> ExitCode {
                 battery_hz,
                 json,
             } => bench_latency(duration_s, rate_hz, battery_hz, json),
+            BenchWhich::Soak {
+                sim_min,
+                speedup,
+                seed,
+                mean_gap_s,
+                json,
+            } => bench_soak(sim_min, speedup, seed, mean_gap_s, json),
         },
         Command::Probe {
             config,
@@ -249,6 +297,8 @@ pub fn run(cli: Cli) -> ExitCode {
         } => probe(config.as_deref(), sim, count, interval_ms),
         Command::Sim(args) => sim(&args),
         Command::Run { config } => run_daemon(config.as_deref()),
+        Command::Calibrate { action } => crate::calibrate::cli::run(&action),
+        Command::Plot(args) => crate::calibrate::cli::run_plot(&args),
         Command::Monitor(args) => crate::monitor::run(&args),
     }
 }
@@ -291,13 +341,22 @@ fn sim(args: &SimArgs) -> ExitCode {
     ap_cfg.params.batt_capacity_mah = opts.settings.profile.capacity_ah() * 1000.0;
     let core = AutopilotCore::new(ap_cfg);
     let who = core.identity();
-    let endpoint = match Endpoint::new(core, world, EndpointConfig::default()) {
+    let mut endpoint = match Endpoint::new(core, world, EndpointConfig::default()) {
         Ok(e) => e,
         Err(e) => {
             eprintln!("socpilot: {e}");
             return ExitCode::FAILURE;
         }
     };
+    if let Some(path) = &args.signing_key {
+        match crate::link::signing::SigningSetup::from_key_file(path, args.signing_link_id, true) {
+            Ok(s) => endpoint = endpoint.with_signing(s),
+            Err(e) => {
+                eprintln!("socpilot: {e}");
+                return ExitCode::from(EXIT_UNAVAILABLE);
+            }
+        }
+    }
     let runtime = match tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()
@@ -470,6 +529,36 @@ fn bench_latency(duration_s: f64, rate_hz: f64, battery_hz: f64, json: bool) -> 
         }
         Err(e) => {
             eprintln!("socpilot: bench latency: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn bench_soak(sim_min: f64, speedup: f64, seed: u64, mean_gap_s: f64, json: bool) -> ExitCode {
+    use crate::sim::realtime::RealtimeError;
+    use crate::sim::soak::{SoakOptions, format_report, run};
+    let opts = match SoakOptions::hover(sim_min, speedup, seed, mean_gap_s) {
+        Ok(o) => o,
+        Err(e) => {
+            eprintln!("socpilot: bench soak: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    match run(&opts) {
+        Ok((r, _)) if json => match serde_json::to_string_pretty(&r) {
+            Ok(s) => emit(&(s + "\n")),
+            Err(e) => {
+                eprintln!("socpilot: {e}");
+                ExitCode::FAILURE
+            }
+        },
+        Ok((r, _)) => emit(&format_report(&r)),
+        Err(e @ (RealtimeError::Speedup(_) | RealtimeError::Invalid(_))) => {
+            eprintln!("socpilot: bench soak: {e}");
+            ExitCode::from(2)
+        }
+        Err(e) => {
+            eprintln!("socpilot: bench soak: {e}");
             ExitCode::FAILURE
         }
     }
@@ -736,6 +825,13 @@ fn sim_scenario(args: &SimArgs) -> ExitCode {
         eprintln!("socpilot: sim: --duration-min must be positive, got {d}");
         return ExitCode::from(2);
     }
+    if !(args.pulse_s.is_finite() && (1.0..=3600.0).contains(&args.pulse_s)) {
+        eprintln!(
+            "socpilot: sim: --pulse-s must be between 1 and 3600, got {}",
+            args.pulse_s
+        );
+        return ExitCode::from(2);
+    }
     let modes: Vec<SimMode> = match args.mode {
         Some(m) => vec![m],
         None => SimMode::for_scenario(args.scenario).to_vec(),
@@ -749,6 +845,7 @@ fn sim_scenario(args: &SimArgs) -> ExitCode {
         }
         opts.world.ideal = args.ideal;
         opts.max_duration_s = args.duration_min.map(|m| m * 60.0);
+        opts.pulse_s = args.pulse_s;
         if args.csv.is_none() && args.plot.is_none() {
             opts.trace_interval_s = 0.0;
         }
