@@ -60,44 +60,6 @@ const GREY: RGBColor = RGBColor(127, 127, 127);
 const LIGHT: RGBColor = RGBColor(174, 199, 232);
 const PALETTE: [RGBColor; 6] = [BLUE, ORANGE, GREEN, RED, PURPLE, BROWN];
 
-/// Fonts tried for text, first match wins (SOCPILOT_FONT before these);
-/// the same list as the simulator's figures.
-const FONT_PATHS: &[&str] = &[
-    "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
-    "/usr/share/fonts/TTF/DejaVuSans.ttf",
-    "/usr/share/fonts/dejavu/DejaVuSans.ttf",
-    "/usr/share/fonts/truetype/liberation/LiberationSans-Regular.ttf",
-    "/usr/share/fonts/liberation/LiberationSans-Regular.ttf",
-];
-
-/// Registers a font for plotters' text once; the paths tried when none
-/// loads.
-fn register_font() -> Result<(), String> {
-    use std::sync::OnceLock;
-    static RESULT: OnceLock<Result<(), String>> = OnceLock::new();
-    RESULT
-        .get_or_init(|| {
-            let candidates: Vec<String> = std::env::var("SOCPILOT_FONT")
-                .ok()
-                .into_iter()
-                .chain(FONT_PATHS.iter().map(|s| s.to_string()))
-                .collect();
-            for path in &candidates {
-                if let Ok(bytes) = std::fs::read(path) {
-                    // plotters keeps fonts for the life of the process.
-                    let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
-                    if plotters::style::register_font("sans-serif", FontStyle::Normal, bytes)
-                        .is_ok()
-                    {
-                        return Ok(());
-                    }
-                }
-            }
-            Err(candidates.join(", "))
-        })
-        .clone()
-}
-
 /// The image format of `path`, or a usage error naming it.
 pub fn check_extension(path: &Path) -> Result<(), CalibrateError> {
     match extension(path).as_deref() {
@@ -129,7 +91,7 @@ pub fn render(fig: &Figure, dest: &Path) -> Result<Pending, CalibrateError> {
     }
     let height = (260 * fig.panels.len() as u32 + 60).clamp(500, 2000);
     let size = (1000, height);
-    let font = register_font();
+    let font = crate::sim::plot::register_font();
     if extension(dest).as_deref() == Some("svg") {
         let mut text = String::new();
         {

@@ -42,9 +42,10 @@ const FONT_PATHS: &[&str] = &[
     "/usr/share/fonts/liberation/LiberationSans-Regular.ttf",
 ];
 
-/// Registers a system font for plotters' text, once. Returns the paths
+/// Registers a system font for plotters' text, once per process (the
+/// simulator's and the calibration plots share it). Returns the paths
 /// tried when none loads.
-fn register_font() -> Result<(), String> {
+pub(crate) fn register_font() -> Result<(), String> {
     use std::sync::OnceLock;
     static RESULT: OnceLock<Result<(), String>> = OnceLock::new();
     RESULT
