@@ -328,15 +328,7 @@ async fn ground_station(
 /// Runs `opts` in real time at `speedup` (simulated seconds per wall
 /// second). Blocks until the scenario ends.
 pub fn run(opts: &RunOptions, speedup: f64) -> Result<RealtimeResult, RealtimeError> {
-    check_mode(opts)?;
-    if !(speedup.is_finite() && (1.0..=200.0).contains(&speedup)) {
-        return Err(RealtimeError::Speedup(speedup));
-    }
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()?;
-    runtime
+    runtime_for(opts, speedup)?
         .block_on(run_async(opts, speedup, None))
         .map(|(r, _)| r)
 }
@@ -348,16 +340,20 @@ pub(crate) fn run_campaign(
     speedup: f64,
     campaign: Campaign,
 ) -> Result<(RealtimeResult, Campaign), RealtimeError> {
+    let (r, c) = runtime_for(opts, speedup)?.block_on(run_async(opts, speedup, Some(campaign)))?;
+    Ok((r, c.expect("a campaign was given")))
+}
+
+/// Checks the mode and the speedup, and builds the runtime a run needs.
+fn runtime_for(opts: &RunOptions, speedup: f64) -> Result<tokio::runtime::Runtime, RealtimeError> {
     check_mode(opts)?;
     if !(speedup.is_finite() && (1.0..=200.0).contains(&speedup)) {
         return Err(RealtimeError::Speedup(speedup));
     }
-    let runtime = tokio::runtime::Builder::new_multi_thread()
+    Ok(tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
-        .build()?;
-    let (r, c) = runtime.block_on(run_async(opts, speedup, Some(campaign)))?;
-    Ok((r, c.expect("a campaign was given")))
+        .build()?)
 }
 
 async fn run_async(
