@@ -970,11 +970,7 @@ fn run_daemon(file: Option<&Path>) -> ExitCode {
         },
         None => Config::defaults(),
     };
-    let runtime = match tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-    {
+    let runtime = match crate::daemon::service::new_runtime() {
         Ok(r) => r,
         Err(e) => {
             eprintln!("socpilot: cannot start the async runtime: {e}");

@@ -16,6 +16,7 @@ use socpilot::hw::sampler::{self, ReadFailure, Sampler, SamplerEvent, SamplingCo
 use socpilot::sample::{InvalidReason, Sample};
 use socpilot::sim::ad7997::{Fault, Load, SimAd7997, SimControl, SimPack, sensor_chain};
 use socpilot::sim::sensors::SensorModel;
+use tokio::sync::mpsc::error::TryRecvError;
 
 type Rig<C> = Sampler<SimAd7997<C>, C>;
 
@@ -371,7 +372,7 @@ async fn the_sampler_thread_hands_samples_to_async_code() {
         &SensorModel::benchmark(),
         Box::new(|_| 10.0),
     );
-    let (handle, mut rx) = sampler::spawn(s, 64).unwrap();
+    let (handle, mut rx) = sampler::spawn(s, 64, 0.1).unwrap();
     let mut times = vec![];
     while times.len() < 50 {
         match rx.recv().await {
@@ -392,8 +393,8 @@ async fn the_sampler_thread_hands_samples_to_async_code() {
     let _chip = s.release();
 }
 
-#[test]
-fn the_sampler_thread_keeps_a_real_512_hz_clock() {
+#[tokio::test]
+async fn the_sampler_thread_keeps_a_real_512_hz_clock_and_wakes_its_consumer_per_batch() {
     let clock = Arc::new(MonotonicClock::new());
     let sampling = SamplingConfig {
         rate_hz: 512.0,
@@ -406,20 +407,36 @@ fn the_sampler_thread_keeps_a_real_512_hz_clock() {
         &SensorModel::benchmark(),
         Box::new(|_| 10.0),
     );
-    let (handle, mut rx) = sampler::spawn(s, 1024).unwrap();
+    let batch_s = 0.05;
+    let (handle, mut rx) = sampler::spawn(s, 1024, batch_s).unwrap();
     let mut times = vec![];
+    let mut wakes = 0;
     while times.len() < 100 {
-        match rx.blocking_recv() {
-            Some(SamplerEvent::Sample { sample, .. }) => times.push(sample.t.0),
-            Some(_) => {}
-            None => panic!("sampler thread ended"),
+        rx.handed_off().await;
+        wakes += 1;
+        loop {
+            match rx.try_recv() {
+                Ok(SamplerEvent::Sample { sample, .. }) => times.push(sample.t.0),
+                Ok(_) => {}
+                Err(e) => {
+                    assert_eq!(e, TryRecvError::Empty, "sampler thread ended");
+                    break;
+                }
+            }
         }
     }
     // Ticks are never early (a late one only shortens the gap after it,
     // so allow the first to be late by a few periods).
     assert!(times.windows(2).all(|w| w[1] > w[0]));
-    let span = times[99] - times[0];
-    assert!(span >= 90.0 / 512.0, "{span}");
+    let span = times[times.len() - 1] - times[0];
+    assert!(span >= (times.len() as f64 - 10.0) / 512.0, "{span}");
+    // Woken once per batch, not once per sample: at most one hand-off per
+    // `batch_s` of sampling, plus the first and the last.
+    assert!(
+        f64::from(wakes) <= span / batch_s + 2.0,
+        "{wakes} wake-ups for {} samples over {span:.3} s",
+        times.len()
+    );
     drop(rx);
     handle.stop().expect("thread ended cleanly");
 }

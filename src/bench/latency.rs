@@ -123,19 +123,26 @@ async fn run_async(cfg: &LatencyConfig) -> Result<LatencyReport, LatencyError> {
     let clock = MonotonicClock::new();
     let (obs_tx, mut obs_rx) = mpsc::unbounded_channel();
     let (stop_tx, stop_rx) = oneshot::channel::<()>();
-    let service = tokio::spawn(service::run_in(
-        settings,
-        Runtime {
-            clock: Some(clock),
-            sim_chip: None,
-            observer: Some(obs_tx),
-            ephemeral: true,
-            ..Default::default()
-        },
-        async move {
-            let _ = stop_rx.await;
-        },
-    ));
+    // The service on its own thread and runtime, as `socpilot run` runs
+    // it; the ground station's socket on this one.
+    let service_runtime = service::new_runtime()?;
+    let service = std::thread::Builder::new()
+        .name("socpilot-service".into())
+        .spawn(move || {
+            service_runtime.block_on(service::run_in(
+                settings,
+                Runtime {
+                    clock: Some(clock),
+                    sim_chip: None,
+                    observer: Some(obs_tx),
+                    ephemeral: true,
+                    ..Default::default()
+                },
+                async move {
+                    let _ = stop_rx.await;
+                },
+            ))
+        })?;
 
     let warm_up = Instant::now() + Duration::from_secs(2);
     let end = warm_up + Duration::from_secs_f64(cfg.duration_s);
@@ -169,10 +176,11 @@ async fn run_async(cfg: &LatencyConfig) -> Result<LatencyReport, LatencyError> {
         }
     }
     let _ = stop_tx.send(());
-    match service.await {
-        Ok(Ok(())) => {}
-        Ok(Err(e)) => return Err(LatencyError::Service(e.to_string())),
-        Err(e) => return Err(LatencyError::Service(e.to_string())),
+    let joined = tokio::task::spawn_blocking(move || service.join()).await;
+    match joined {
+        Ok(Ok(Ok(()))) => {}
+        Ok(Ok(Err(e))) => return Err(LatencyError::Service(e.to_string())),
+        _ => return Err(LatencyError::Service("the service thread panicked".into())),
     }
     // The last frames may still be in flight; pair what both sides saw.
     let mut sample_to_wire = Vec::new();

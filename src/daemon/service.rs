@@ -21,7 +21,7 @@ use crate::control::ThrustMode;
 use crate::daemon::config::SensorSource;
 use crate::daemon::state;
 use crate::hw::clock::{Clock, ManualClock, MonotonicClock};
-use crate::hw::sampler::{Sampler, SamplerEvent};
+use crate::hw::sampler::{Sampler, SamplerEvent, SamplerEvents};
 use crate::link::endpoint::{EndpointSpec, Link, LinkHandle, LinkOptions};
 use crate::link::ids::{ComponentId, Identity, SystemId};
 use crate::link::messages::{
@@ -158,11 +158,71 @@ enum SampleFeed {
     /// The sampler thread (real or simulated chip); dropping the handle
     /// stops the thread.
     Thread {
-        events: mpsc::Receiver<SamplerEvent>,
+        events: SamplerEvents,
         _sampler: Box<dyn std::any::Any + Send>,
     },
     /// The autopilot's SYS_STATUS (sensor.source = "mavlink").
     Autopilot,
+}
+
+/// Longest a usable sample waits in the sampler's queue, on the service's
+/// clock. Every wake-up of the service drains the queue first, and the
+/// control timer wakes it at `thrust.rate_hz` (2 Hz at the least), so this
+/// only backs that up; invalid samples and stale data skip the queue. At
+/// 512 Hz half the 1024-event queue (when the sampler hands over anyway)
+/// is a second.
+const SAMPLE_BATCH_S: f64 = 0.5;
+
+impl SampleFeed {
+    /// Waits until the sampler hands samples over (never, for the
+    /// autopilot's SYS_STATUS, which arrives as messages). Borrows only the
+    /// queue, so the service's future stays `Send`.
+    fn handed_off(&self) -> impl Future<Output = ()> + Send + '_ {
+        let events = match self {
+            Self::Thread { events, .. } => Some(events),
+            Self::Autopilot => None,
+        };
+        async move {
+            match events {
+                Some(events) => events.handed_off().await,
+                None => std::future::pending().await,
+            }
+        }
+    }
+
+    /// Gives the service every sample queued so far, in order. False when
+    /// the sampler thread has ended.
+    fn drain(&mut self, svc: &mut Service) -> bool {
+        let Self::Thread { events, .. } = self else {
+            return true;
+        };
+        loop {
+            match events.try_recv() {
+                Ok(SamplerEvent::Sample { sample, .. }) => svc.on_sample(&sample),
+                Ok(SamplerEvent::Stale { .. }) => {
+                    svc.statustext(MavSeverity::MAV_SEVERITY_ERROR, "battery sensor data stale")
+                }
+                Ok(SamplerEvent::Recovered { outage_s, .. }) => svc.statustext(
+                    MavSeverity::MAV_SEVERITY_NOTICE,
+                    &format!("battery sensor back after {outage_s:.1} s"),
+                ),
+                Err(tokio::sync::mpsc::error::TryRecvError::Empty) => return true,
+                Err(tokio::sync::mpsc::error::TryRecvError::Disconnected) => return false,
+            }
+        }
+    }
+}
+
+/// What woke the service's event loop.
+enum Wake {
+    Shutdown,
+    Samples,
+    Message(Option<Box<crate::link::endpoint::Received>>),
+    Control,
+    Battery,
+    Heartbeat,
+    Save,
+    Watchdog,
 }
 
 /// The sampler on `bus`, on its own thread.
@@ -177,7 +237,7 @@ where
     let c = &settings.config;
     let sampler = Sampler::new(bus, &c.adc, &c.sampling, settings.profile.cells(), clock)
         .map_err(|e| DaemonError::Sensor(format!("invalid ADC settings: {e}")))?;
-    let (handle, rx) = crate::hw::sampler::spawn(sampler, 1024)
+    let (handle, rx) = crate::hw::sampler::spawn(sampler, 1024, SAMPLE_BATCH_S)
         .map_err(|e| DaemonError::Sensor(format!("cannot start the sampler: {e}")))?;
     Ok(SampleFeed::Thread {
         events: rx,
@@ -1043,6 +1103,16 @@ fn interval(period: Duration) -> tokio::time::Interval {
     i
 }
 
+/// The async runtime [`run`] is meant for: one thread for the service, its
+/// timers and every link, so each event costs one wake-up rather than a
+/// worker's and then the service's (the sampler has its own thread, and
+/// nothing on this one blocks for long).
+pub fn new_runtime() -> std::io::Result<tokio::runtime::Runtime> {
+    tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+}
+
 /// Runs the service until `shutdown` completes; then releases the output,
 /// saves the state and returns.
 pub async fn run(
@@ -1127,39 +1197,32 @@ pub async fn run_in(
     let mut watchdog = interval(watchdog_period);
     tokio::pin!(shutdown);
     loop {
-        let sample_event = async {
-            match &mut feed {
-                SampleFeed::Thread { events, .. } => events.recv().await,
-                SampleFeed::Autopilot => std::future::pending().await,
-            }
+        let wake = tokio::select! {
+            _ = &mut shutdown => Wake::Shutdown,
+            _ = feed.handed_off() => Wake::Samples,
+            rx = svc.link.recv() => Wake::Message(rx.map(Box::new)),
+            _ = control.tick() => Wake::Control,
+            _ = battery.tick() => Wake::Battery,
+            _ = heartbeat.tick() => Wake::Heartbeat,
+            _ = save.tick() => Wake::Save,
+            _ = watchdog.tick() => Wake::Watchdog,
         };
-        tokio::select! {
-            _ = &mut shutdown => break,
-            ev = sample_event => match ev {
-                Some(SamplerEvent::Sample { sample, .. }) => svc.on_sample(&sample),
-                Some(SamplerEvent::Stale { .. }) => svc.statustext(
-                    MavSeverity::MAV_SEVERITY_ERROR,
-                    "battery sensor data stale",
-                ),
-                Some(SamplerEvent::Recovered { outage_s, .. }) => svc.statustext(
-                    MavSeverity::MAV_SEVERITY_NOTICE,
-                    &format!("battery sensor back after {outage_s:.1} s"),
-                ),
-                None => {
-                    tracing::error!("the sampler thread stopped");
-                    break;
-                }
-            },
-            rx = svc.link.recv() => {
-                if let Some(r) = rx {
-                    svc.on_message(&r.header, &r.msg);
-                }
-            }
-            _ = control.tick() => svc.control_tick(),
-            _ = battery.tick() => svc.send_battery_status(),
-            _ = heartbeat.tick() => svc.heartbeats(),
-            _ = save.tick() => svc.save_state(),
-            _ = watchdog.tick() => svc.watchdog(),
+        // Whatever woke it, the service first takes the samples queued
+        // since, so it acts on the data as of now.
+        if !feed.drain(&mut svc) {
+            tracing::error!("the sampler thread stopped");
+            break;
+        }
+        match wake {
+            Wake::Shutdown => break,
+            Wake::Samples => {}
+            Wake::Message(Some(r)) => svc.on_message(&r.header, &r.msg),
+            Wake::Message(None) => {}
+            Wake::Control => svc.control_tick(),
+            Wake::Battery => svc.send_battery_status(),
+            Wake::Heartbeat => svc.heartbeats(),
+            Wake::Save => svc.save_state(),
+            Wake::Watchdog => svc.watchdog(),
         }
     }
     // Shutdown: hand control back, keep the state.

@@ -6,7 +6,8 @@
 //! [`Sampler`] is the policy as a plain blocking step function over any
 //! [`I2c`] bus and any [`Clock`]: tests drive it tick by tick in virtual
 //! time. [`spawn`] runs it on its own OS thread (blocking I2C never touches
-//! the async runtime) and hands its events to a tokio channel.
+//! the async runtime) and hands its events over in batches
+//! ([`SamplerEvents`]).
 //!
 //! Policy, per tick:
 //! 1. Wait for the tick (the rate's period, phase kept; missed ticks are
@@ -35,7 +36,8 @@ use std::thread::JoinHandle;
 
 use embedded_hal::i2c::{ErrorKind, I2c};
 use serde::{Deserialize, Serialize};
-use tokio::sync::mpsc;
+use tokio::sync::mpsc::error::TryRecvError;
+use tokio::sync::{Notify, mpsc};
 
 use crate::hw::AdcConfig;
 use crate::hw::ad7997::{
@@ -505,8 +507,103 @@ pub struct SamplerHandle<I2C, C> {
 /// Longest the thread sleeps between looks at the stop flag.
 const STOP_POLL_S: f64 = 0.05;
 
-/// Runs `sampler` on a new OS thread, sending its events to the returned
-/// receiver (async `recv().await`, or `blocking_recv()` outside a runtime).
+/// The consumer's end of a sampler thread: its events in order, handed
+/// over in batches.
+///
+/// Waking another thread costs as much as taking the sample (a context
+/// switch and a timer on a small SBC or a virtual machine), so usable
+/// samples are not handed over one by one: they queue, and the consumer is
+/// woken once per batch. Anything the consumer must act on at once (an
+/// invalid sample, stale or recovered data, the thread ending) is handed
+/// over immediately. A consumer that wakes for its own reasons (a timer, a
+/// message) drains the queue first with [`SamplerEvents::try_recv`] and so
+/// always acts on the samples taken up to that moment.
+#[derive(Debug)]
+pub struct SamplerEvents {
+    rx: mpsc::Receiver<SamplerEvent>,
+    handed_off: Arc<Notify>,
+}
+
+impl SamplerEvents {
+    /// Waits until the sampler hands events over (returns at once if it
+    /// has since the last wait). Cancel-safe: nothing is taken.
+    pub async fn handed_off(&self) {
+        self.handed_off.notified().await;
+    }
+
+    /// The next queued event without waiting, or why there is none.
+    pub fn try_recv(&mut self) -> Result<SamplerEvent, TryRecvError> {
+        self.rx.try_recv()
+    }
+
+    /// The next event, waiting for a hand-off if none is queued; `None`
+    /// once the thread has ended and the queue is empty.
+    pub async fn recv(&mut self) -> Option<SamplerEvent> {
+        loop {
+            match self.rx.try_recv() {
+                Ok(ev) => return Some(ev),
+                Err(TryRecvError::Disconnected) => return None,
+                Err(TryRecvError::Empty) => self.handed_off().await,
+            }
+        }
+    }
+}
+
+/// The sampler thread's end of the queue: when to wake the consumer.
+struct HandOff {
+    tx: Option<mpsc::Sender<SamplerEvent>>,
+    handed_off: Arc<Notify>,
+    batch_s: f64,
+    last_s: f64,
+    dropped: Arc<AtomicU64>,
+}
+
+impl HandOff {
+    /// Queues `events` (dropping and counting them if the queue is full)
+    /// and wakes the consumer if one needs acting on at once, the batch is
+    /// `batch_s` old or the queue is half full. False once the consumer has
+    /// gone.
+    fn send(&mut self, events: Vec<SamplerEvent>, now_s: f64) -> bool {
+        let Some(tx) = &self.tx else { return false };
+        let mut urgent = false;
+        for event in events {
+            urgent |= !matches!(event, SamplerEvent::Sample { sample, .. } if sample.is_usable());
+            match tx.try_send(event) {
+                Ok(()) => {}
+                Err(mpsc::error::TrySendError::Full(_)) => {
+                    urgent = true;
+                    if self
+                        .dropped
+                        .fetch_add(1, Ordering::Relaxed)
+                        .is_multiple_of(1000)
+                    {
+                        tracing::warn!("sampler consumer too slow: events dropped");
+                    }
+                }
+                Err(mpsc::error::TrySendError::Closed(_)) => return false,
+            }
+        }
+        let half_full = tx.capacity() * 2 <= tx.max_capacity();
+        if urgent || half_full || now_s - self.last_s >= self.batch_s {
+            self.last_s = now_s;
+            self.handed_off.notify_one();
+        }
+        true
+    }
+}
+
+impl Drop for HandOff {
+    /// The consumer learns at once that the thread has ended: the sender
+    /// goes first, so its next `try_recv` reports the disconnection.
+    fn drop(&mut self) {
+        self.tx = None;
+        self.handed_off.notify_one();
+    }
+}
+
+/// Runs `sampler` on a new OS thread, queueing its events for the returned
+/// [`SamplerEvents`]: usable samples in batches at most `batch_s` apart on
+/// the sampler's clock (0: each one at once), everything else at once.
 ///
 /// The sampler never waits for the consumer: its timing matters more than
 /// any one event, so when `capacity` events are queued, new ones are dropped
@@ -515,15 +612,16 @@ const STOP_POLL_S: f64 = 0.05;
 pub fn spawn<I2C, C>(
     sampler: Sampler<I2C, C>,
     capacity: usize,
-) -> std::io::Result<(SamplerHandle<I2C, C>, mpsc::Receiver<SamplerEvent>)>
+    batch_s: f64,
+) -> std::io::Result<(SamplerHandle<I2C, C>, SamplerEvents)>
 where
     I2C: I2c + Send + 'static,
     C: Clock + 'static,
 {
-    let (tx, rx) = mpsc::channel(capacity.max(1));
+    let (mut hand_off, events) = queue(capacity, batch_s, sampler.clock.now().0);
+    let dropped = hand_off.dropped.clone();
     let stop = Arc::new(AtomicBool::new(false));
-    let dropped = Arc::new(AtomicU64::new(0));
-    let (stop_t, dropped_t) = (stop.clone(), dropped.clone());
+    let stop_t = stop.clone();
     let thread = std::thread::Builder::new()
         .name("socpilot-sampler".into())
         .spawn(move || {
@@ -541,16 +639,9 @@ where
                     }
                     s.clock.sleep_until(Seconds(due.0.min(now.0 + STOP_POLL_S)));
                 }
-                for event in s.step() {
-                    match tx.try_send(event) {
-                        Ok(()) => {}
-                        Err(mpsc::error::TrySendError::Full(_)) => {
-                            if dropped_t.fetch_add(1, Ordering::Relaxed) % 1000 == 0 {
-                                tracing::warn!("sampler consumer too slow: events dropped");
-                            }
-                        }
-                        Err(mpsc::error::TrySendError::Closed(_)) => return s,
-                    }
+                let events = s.step();
+                if !hand_off.send(events, s.clock.now().0) {
+                    return s;
                 }
             }
         })?;
@@ -560,8 +651,26 @@ where
             dropped,
             thread: Some(thread),
         },
-        rx,
+        events,
     ))
+}
+
+/// Both ends of a hand-off queue whose first batch starts at `now_s`.
+fn queue(capacity: usize, batch_s: f64, now_s: f64) -> (HandOff, SamplerEvents) {
+    let (tx, rx) = mpsc::channel(capacity.max(1));
+    let handed_off = Arc::new(Notify::new());
+    let hand_off = HandOff {
+        tx: Some(tx),
+        handed_off: handed_off.clone(),
+        batch_s: if batch_s.is_finite() {
+            batch_s.max(0.0)
+        } else {
+            0.0
+        },
+        last_s: now_s,
+        dropped: Arc::new(AtomicU64::new(0)),
+    };
+    (hand_off, SamplerEvents { rx, handed_off })
 }
 
 impl<I2C, C> SamplerHandle<I2C, C> {
@@ -757,5 +866,134 @@ mod tests {
             ..SamplingConfig::default()
         };
         assert_eq!(backwards.validate().unwrap_err().key, "reconnect_max_ms");
+    }
+
+    fn usable(t: f64) -> SamplerEvent {
+        SamplerEvent::Sample {
+            sample: Sample::new(
+                Seconds(t),
+                crate::units::Volts(16.0),
+                crate::units::Amps(10.0),
+            ),
+            retries: 0,
+            last_failure: None,
+        }
+    }
+
+    /// Whether a hand-off is pending (consumes it).
+    fn handed_off(events: &SamplerEvents) -> bool {
+        let rt = tokio::runtime::Builder::new_current_thread()
+            .build()
+            .unwrap();
+        rt.block_on(async {
+            tokio::select! {
+                biased;
+                _ = events.handed_off() => true,
+                _ = std::future::ready(()) => false,
+            }
+        })
+    }
+
+    fn drain(events: &mut SamplerEvents) -> Vec<SamplerEvent> {
+        std::iter::from_fn(|| events.try_recv().ok()).collect()
+    }
+
+    #[test]
+    fn usable_samples_are_handed_over_once_per_batch() {
+        let (mut tx, mut rx) = queue(1024, 0.05, 0.0);
+        // 512 Hz for 0.2 s: one hand-off per 50 ms, each with every
+        // sample queued since, in order.
+        let mut wakes = 0;
+        let mut got = vec![];
+        for k in 1..=102 {
+            let t = k as f64 / 512.0;
+            assert!(tx.send(vec![usable(t)], t));
+            if handed_off(&rx) {
+                wakes += 1;
+                got.extend(drain(&mut rx));
+            }
+        }
+        assert_eq!(wakes, 3, "t = 51, 102, 152 ms");
+        assert_eq!(got.len(), 78, "the samples up to t = 152 ms");
+        let times: Vec<f64> = got
+            .iter()
+            .map(|e| match e {
+                SamplerEvent::Sample { sample, .. } => sample.t.0 * 512.0,
+                other => panic!("{other:?}"),
+            })
+            .collect();
+        assert!(times.windows(2).all(|w| (w[1] - w[0] - 1.0).abs() < 1e-9));
+        // A consumer woken for its own reasons finds the rest queued.
+        assert_eq!(drain(&mut rx).len(), 24);
+    }
+
+    #[test]
+    fn anything_but_a_usable_sample_is_handed_over_at_once() {
+        let failed = SamplerEvent::Sample {
+            sample: FrontEnd::failed(Seconds(0.001), InvalidReason::BusError),
+            retries: 2,
+            last_failure: Some(ReadFailure::Bus(ErrorKind::Bus)),
+        };
+        let stale = SamplerEvent::Stale {
+            at: Seconds(0.002),
+            last_good: None,
+            last_failure: None,
+        };
+        let recovered = SamplerEvent::Recovered {
+            at: Seconds(0.003),
+            outage_s: 0.5,
+        };
+        let (mut tx, mut rx) = queue(1024, 10.0, 0.0);
+        assert!(tx.send(vec![usable(0.0005)], 0.0005));
+        assert!(!handed_off(&rx));
+        for (k, ev) in [failed, stale, recovered].into_iter().enumerate() {
+            assert!(tx.send(vec![ev], 0.001 * (k + 1) as f64));
+            assert!(handed_off(&rx), "{ev:?}");
+            // Debug form: a failed sample's NaN volts never equal themselves.
+            let got = drain(&mut rx);
+            assert_eq!(format!("{:?}", got.last()), format!("{:?}", Some(ev)));
+        }
+    }
+
+    #[test]
+    fn a_half_full_queue_is_handed_over_and_a_full_one_drops_and_counts() {
+        let (mut tx, mut rx) = queue(8, 10.0, 0.0);
+        for k in 0..3 {
+            assert!(tx.send(vec![usable(k as f64 * 1e-3)], k as f64 * 1e-3));
+        }
+        assert!(!handed_off(&rx));
+        assert!(tx.send(vec![usable(0.004)], 0.004));
+        assert!(handed_off(&rx), "4 of 8 queued");
+        for k in 5..12 {
+            assert!(tx.send(vec![usable(k as f64 * 1e-3)], k as f64 * 1e-3));
+        }
+        assert_eq!(tx.dropped.load(Ordering::Relaxed), 3);
+        assert_eq!(drain(&mut rx).len(), 8);
+    }
+
+    #[test]
+    fn a_batch_of_zero_hands_over_every_event() {
+        let (mut tx, rx) = queue(16, 0.0, 0.0);
+        for k in 1..=5 {
+            assert!(tx.send(vec![usable(k as f64)], k as f64));
+            assert!(handed_off(&rx));
+        }
+    }
+
+    #[test]
+    fn the_consumer_learns_at_once_that_the_thread_ended() {
+        let (mut tx, mut rx) = queue(16, 10.0, 0.0);
+        assert!(tx.send(vec![usable(0.001)], 0.001));
+        drop(tx);
+        assert!(handed_off(&rx));
+        assert!(rx.try_recv().is_ok(), "what was queued is still there");
+        assert_eq!(rx.try_recv(), Err(TryRecvError::Disconnected));
+    }
+
+    #[test]
+    fn a_gone_consumer_ends_the_thread() {
+        let (mut tx, rx) = queue(16, 10.0, 0.0);
+        drop(rx);
+        assert!(!tx.send(vec![usable(0.001)], 0.001));
     }
 }
