@@ -3,7 +3,7 @@
 //! thrust curve and kb(SOC) ([`discharge`]), a square-wave discharge the
 //! OCV→SOC table ([`ocv`]), a discharge to the end of the pack its capacity
 //! and state of health ([`capacity`]). Results are written into a copy of a
-//! base profile ([`write`]) that every other command loads. [`plot`] draws
+//! base profile ([`write`](mod@write)) that every other command loads. [`plot`] draws
 //! the fits and plots logs (`socpilot plot`).
 //!
 //! Pure logic over parsed samples; [`cli`] is the thin command glue.

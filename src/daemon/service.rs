@@ -5,7 +5,10 @@
 //! One task owns all the state and reacts to events (samples from the
 //! sampler thread, MAVLink messages from the link tasks, timers, shutdown),
 //! so nothing is shared behind locks and every decision is made in one
-//! place, in order.
+//! place, in order. Whatever the event, it first takes the samples the
+//! sampler has queued, so it always acts on the data as of now; the
+//! sampler wakes it for samples only in batches, or at once when the data
+//! go bad (see [`SamplerEvents`]).
 
 use std::future::Future;
 use std::sync::Arc;
