@@ -125,24 +125,20 @@ async fn run_async(cfg: &LatencyConfig) -> Result<LatencyReport, LatencyError> {
     let (stop_tx, stop_rx) = oneshot::channel::<()>();
     // The service on its own thread and runtime, as `socpilot run` runs
     // it; the ground station's socket on this one.
-    let service_runtime = service::new_runtime()?;
-    let service = std::thread::Builder::new()
-        .name("socpilot-service".into())
-        .spawn(move || {
-            service_runtime.block_on(service::run_in(
-                settings,
-                Runtime {
-                    clock: Some(clock),
-                    sim_chip: None,
-                    observer: Some(obs_tx),
-                    ephemeral: true,
-                    ..Default::default()
-                },
-                async move {
-                    let _ = stop_rx.await;
-                },
-            ))
-        })?;
+    let mut service = service::ServiceThread::spawn(
+        settings,
+        Runtime {
+            clock: Some(clock),
+            sim_chip: None,
+            observer: Some(obs_tx),
+            ephemeral: true,
+            ..Default::default()
+        },
+        async move {
+            let _ = stop_rx.await;
+        },
+    )
+    .map_err(|e| LatencyError::Service(e.to_string()))?;
 
     let warm_up = Instant::now() + Duration::from_secs(2);
     let end = warm_up + Duration::from_secs_f64(cfg.duration_s);
@@ -176,12 +172,10 @@ async fn run_async(cfg: &LatencyConfig) -> Result<LatencyReport, LatencyError> {
         }
     }
     let _ = stop_tx.send(());
-    let joined = tokio::task::spawn_blocking(move || service.join()).await;
-    match joined {
-        Ok(Ok(Ok(()))) => {}
-        Ok(Ok(Err(e))) => return Err(LatencyError::Service(e.to_string())),
-        _ => return Err(LatencyError::Service("the service thread panicked".into())),
-    }
+    service
+        .ended()
+        .await
+        .map_err(|e| LatencyError::Service(e.to_string()))?;
     // The last frames may still be in flight; pair what both sides saw.
     let mut sample_to_wire = Vec::new();
     let mut send_to_wire = Vec::new();

@@ -115,6 +115,9 @@ pub enum DaemonError {
     /// written.
     #[error("{0}")]
     State(String),
+    /// The service's own thread could not start or ended without a result.
+    #[error("the service thread: {0}")]
+    Thread(String),
 }
 
 impl DaemonError {
@@ -1114,6 +1117,46 @@ pub fn new_runtime() -> std::io::Result<tokio::runtime::Runtime> {
     tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()
+}
+
+/// The service on a thread and a [`new_runtime`] of its own, as `socpilot
+/// run` runs it, for the benchmark and the real-time simulator that run a
+/// ground station or the world beside it: the service's timing is then
+/// the daemon's, not that of a task sharing a pool with its peers.
+pub struct ServiceThread {
+    result: tokio::sync::oneshot::Receiver<Result<(), DaemonError>>,
+}
+
+impl ServiceThread {
+    /// Starts [`run_in`] with `runtime` on a new thread; it runs until
+    /// `shutdown` completes.
+    pub fn spawn(
+        settings: Settings,
+        runtime: Runtime,
+        shutdown: impl Future<Output = ()> + Send + 'static,
+    ) -> Result<Self, DaemonError> {
+        let (tx, result) = tokio::sync::oneshot::channel();
+        let rt = new_runtime().map_err(|e| DaemonError::Thread(e.to_string()))?;
+        std::thread::Builder::new()
+            .name("socpilot-service".into())
+            .spawn(move || {
+                let r = rt.block_on(run_in(settings, runtime, shutdown));
+                // Its sockets and tasks are gone before anyone hears it ended.
+                drop(rt);
+                let _ = tx.send(r);
+            })
+            .map_err(|e| DaemonError::Thread(e.to_string()))?;
+        Ok(Self { result })
+    }
+
+    /// Waits until the service has ended and returns what it returned.
+    /// Cancel-safe: a wait given up can be taken up again.
+    pub async fn ended(&mut self) -> Result<(), DaemonError> {
+        match (&mut self.result).await {
+            Ok(r) => r,
+            Err(_) => Err(DaemonError::Thread("ended without a result".into())),
+        }
+    }
 }
 
 /// Runs the service until `shutdown` completes; then releases the output,

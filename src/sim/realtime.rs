@@ -417,7 +417,8 @@ async fn run_async(
     .map_err(|e| RealtimeError::Autopilot(e.to_string()))?;
 
     let (stop_service, service_stop) = oneshot::channel::<()>();
-    let service = tokio::spawn(service::run_in(
+    // The service on a thread of its own, as `socpilot run` runs it.
+    let service = service::ServiceThread::spawn(
         settings,
         Runtime {
             clock: Some(MonotonicClock::scaled(origin, speedup)),
@@ -429,7 +430,8 @@ async fn run_async(
         async move {
             let _ = service_stop.await;
         },
-    ));
+    )
+    .map_err(|e| RealtimeError::Service(e.to_string()))?;
     let (stop_gcs, gcs_stop) = oneshot::channel::<()>();
     let gcs = tokio::spawn(ground_station(
         gcs_socket,
@@ -449,12 +451,11 @@ async fn run_async(
         tokio::pin!(run);
         tokio::select! {
             f = &mut run => (f, Some(service)),
-            r = &mut service => {
+            r = service.ended() => {
                 service_ended.notify_one();
                 let _ = run.await;
                 let why = match r {
-                    Ok(Ok(())) => "stopped on its own".to_string(),
-                    Ok(Err(e)) => e.to_string(),
+                    Ok(()) => "stopped on its own".to_string(),
                     Err(e) => e.to_string(),
                 };
                 return Err(RealtimeError::Service(why));
@@ -465,12 +466,10 @@ async fn run_async(
     let (finished, service) = finished;
     let finished = finished.map_err(|e| RealtimeError::Autopilot(e.to_string()))?;
     let _ = stop_service.send(());
-    if let Some(s) = service {
-        match s.await {
-            Ok(Ok(())) => {}
-            Ok(Err(e)) => return Err(RealtimeError::Service(e.to_string())),
-            Err(e) => return Err(RealtimeError::Service(e.to_string())),
-        }
+    if let Some(mut s) = service {
+        s.ended()
+            .await
+            .map_err(|e| RealtimeError::Service(e.to_string()))?;
     }
     let _ = stop_gcs.send(());
     let counts = gcs.await.unwrap_or_default();
