@@ -319,6 +319,8 @@ struct Service {
     ready_sent: bool,
     resumed: bool,
     state_file: Option<std::path::PathBuf>,
+    /// Writes `state_file` off the event loop.
+    saver: Option<crate::daemon::saver::Saver>,
     text_ids: StatusTextIds,
     last_sample_valid: bool,
     policy: crate::daemon::authority::CommandPolicy,
@@ -339,9 +341,10 @@ impl Service {
         clock: MonotonicClock,
         link: LinkHandle,
         observer: Option<mpsc::UnboundedSender<Observation>>,
-        state_file: Option<std::path::PathBuf>,
+        state_file: Option<(std::path::PathBuf, crate::daemon::saver::Saver)>,
     ) -> Self {
         let c = &settings.config;
+        let (state_file, saver) = state_file.unzip();
         let system = SystemId(c.mavlink.system_id);
         let autopilot = Identity::new(system, ComponentId(c.mavlink.autopilot_component));
         let mut tracker_cfg = TrackerConfig::new(system);
@@ -374,6 +377,7 @@ impl Service {
             ready_sent: false,
             resumed: false,
             state_file,
+            saver,
             text_ids: StatusTextIds::default(),
             last_sample_valid: false,
             policy: crate::daemon::authority::CommandPolicy::new(
@@ -482,7 +486,7 @@ impl Service {
     }
 
     fn save_state(&self) {
-        let Some(path) = &self.state_file else {
+        let Some(saver) = &self.saver else {
             return;
         };
         if !self.resumed {
@@ -500,8 +504,13 @@ impl Service {
             state::read_boot_id(),
         )
         .with_boottime(state::read_boottime_s());
-        if let Err(e) = state::save_atomic(path, &s) {
-            tracing::warn!(error = %e, "cannot save the estimator state");
+        saver.save(s);
+    }
+
+    /// Waits until the last state handed to the writer is on disk.
+    fn flush_state(&self) {
+        if let Some(saver) = &self.saver {
+            saver.flush();
         }
     }
 
@@ -1231,6 +1240,15 @@ pub async fn run_in(
             let _ = stop_rx.await;
         },
     );
+    let state_file = match state_file {
+        Some(path) => {
+            let saver = crate::daemon::saver::Saver::spawn(path.clone()).map_err(|e| {
+                DaemonError::State(format!("cannot start the state writer thread: {e}"))
+            })?;
+            Some((path, saver))
+        }
+        None => None,
+    };
     let mut svc = Service::new(settings.clone(), clock, link, runtime.observer, state_file);
     // Periods on the service's clock; systemd's watchdog is wall time.
     let mut control = interval(clock.wall(1.0 / c.thrust.rate_hz.max(1.0)));
@@ -1282,6 +1300,8 @@ pub async fn run_in(
     svc.save_state();
     svc.check_rejections(true);
     let _ = sd_notify::notify(&[sd_notify::NotifyState::Stopping]);
+    // The last state on disk before the process may exit.
+    svc.flush_state();
     // Give the link a moment to flush the last messages.
     tokio::time::sleep(Duration::from_millis(50)).await;
     let _ = stop_tx.send(());
