@@ -59,7 +59,7 @@ pub struct Saver {
 impl Saver {
     /// A writer of `path` with [`save_atomic`].
     pub fn spawn(path: PathBuf) -> std::io::Result<Self> {
-        Self::with_writer(path, Box::new(|p, s| save_atomic(p, s)))
+        Self::with_writer(path, Box::new(save_atomic))
     }
 
     /// A writer of `path` with `write`.
