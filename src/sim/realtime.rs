@@ -84,34 +84,68 @@ pub struct Honesty {
     pub altitude_targets_sent: u64,
 }
 
+/// One reason a real-time run's figures may not mean what they say.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum HonestyProblem {
+    /// The world fell this many simulated seconds behind the clock.
+    WorldLagged { s: f64 },
+    /// A BATTERY_STATUS was made from a sample this old (limit 100 ms).
+    OldSamples { max_ms: f64 },
+    /// The override was released after engaging, this many times.
+    Released { times: u64 },
+    /// Altitude targets sent but not acknowledged.
+    TargetsUnacknowledged { missing: u64, sent: u64 },
+}
+
+impl HonestyProblem {
+    /// Whether a fault campaign causes it on purpose (releases, old
+    /// samples), so that a soak judges it by its spurious counts instead.
+    pub fn is_expected_under_faults(&self) -> bool {
+        matches!(self, Self::Released { .. } | Self::OldSamples { .. })
+    }
+}
+
+impl std::fmt::Display for HonestyProblem {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::WorldLagged { s } => write!(f, "the world lagged {s:.2} s behind the clock"),
+            Self::OldSamples { max_ms } => {
+                write!(f, "samples reached {max_ms:.0} ms of age (limit 100 ms)")
+            }
+            Self::Released { times } => {
+                write!(f, "the override was released {times} time(s) mid-flight")
+            }
+            Self::TargetsUnacknowledged { missing, sent } => {
+                write!(f, "{missing} of {sent} altitude targets not acknowledged")
+            }
+        }
+    }
+}
+
 impl Honesty {
     /// Why the run may not be trusted, if it may not.
-    pub fn problems(&self) -> Vec<String> {
+    pub fn problems(&self) -> Vec<HonestyProblem> {
         let mut p = Vec::new();
         if self.world_lag_s > 0.0 {
-            p.push(format!(
-                "the world lagged {:.2} s behind the clock",
-                self.world_lag_s
-            ));
+            p.push(HonestyProblem::WorldLagged {
+                s: self.world_lag_s,
+            });
         }
         if self.max_sample_age_ms > 100.0 {
-            p.push(format!(
-                "samples reached {:.0} ms of age (limit 100 ms)",
-                self.max_sample_age_ms
-            ));
+            p.push(HonestyProblem::OldSamples {
+                max_ms: self.max_sample_age_ms,
+            });
         }
         if self.override_releases > 0 {
-            p.push(format!(
-                "the override was released {} time(s) mid-flight",
-                self.override_releases
-            ));
+            p.push(HonestyProblem::Released {
+                times: self.override_releases,
+            });
         }
         if self.altitude_targets_accepted < self.altitude_targets_sent {
-            p.push(format!(
-                "{} of {} altitude targets not acknowledged",
-                self.altitude_targets_sent - self.altitude_targets_accepted,
-                self.altitude_targets_sent
-            ));
+            p.push(HonestyProblem::TargetsUnacknowledged {
+                missing: self.altitude_targets_sent - self.altitude_targets_accepted,
+                sent: self.altitude_targets_sent,
+            });
         }
         p
     }
@@ -492,4 +526,62 @@ async fn run_async(
     run.report.wall_s = wall_s;
     run.report.realtime = Some(honesty.clone());
     Ok((RealtimeResult { run, honesty }, plant.campaign))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn kept_up() -> Honesty {
+        Honesty {
+            speedup_requested: 20.0,
+            speedup_achieved: 20.0,
+            world_lag_s: 0.0,
+            control_ticks_per_s: 50.0,
+            max_sample_age_ms: 12.0,
+            override_releases: 0,
+            battery_status_received: 360,
+            altitude_targets_accepted: 1,
+            altitude_targets_sent: 1,
+        }
+    }
+
+    #[test]
+    fn a_run_that_kept_up_has_no_problems() {
+        assert!(kept_up().problems().is_empty());
+    }
+
+    #[test]
+    fn each_shortfall_is_named_and_a_soak_keeps_only_what_faults_do_not_cause() {
+        let h = Honesty {
+            world_lag_s: 0.5,
+            max_sample_age_ms: 150.0,
+            override_releases: 2,
+            altitude_targets_accepted: 1,
+            altitude_targets_sent: 3,
+            ..kept_up()
+        };
+        let p = h.problems();
+        let text: Vec<String> = p.iter().map(ToString::to_string).collect();
+        assert_eq!(
+            text,
+            [
+                "the world lagged 0.50 s behind the clock",
+                "samples reached 150 ms of age (limit 100 ms)",
+                "the override was released 2 time(s) mid-flight",
+                "2 of 3 altitude targets not acknowledged",
+            ]
+        );
+        let kept: Vec<_> = p.iter().filter(|p| !p.is_expected_under_faults()).collect();
+        assert_eq!(
+            kept,
+            [
+                &HonestyProblem::WorldLagged { s: 0.5 },
+                &HonestyProblem::TargetsUnacknowledged {
+                    missing: 2,
+                    sent: 3
+                }
+            ]
+        );
+    }
 }

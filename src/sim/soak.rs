@@ -653,9 +653,9 @@ pub fn run(options: &SoakOptions) -> Result<(SoakReport, RealtimeResult), Realti
             .honesty
             .problems()
             .into_iter()
-            // Releases and old samples are what the campaign causes on
-            // purpose; the spurious counts say what it did not cause.
-            .filter(|p| !p.contains("released") && !p.contains("of age"))
+            // The spurious counts say what the campaign did not cause.
+            .filter(|p| !p.is_expected_under_faults())
+            .map(|p| p.to_string())
             .collect(),
     };
     Ok((report, rt))
