@@ -12,15 +12,15 @@ use mavlink::MavHeader;
 use mavlink::dialects::common::{
     COMMAND_INT_DATA, COMMAND_LONG_DATA, MavCmd, MavFrame, MavMessage, MavResult, PARAM_SET_DATA,
 };
-use socpilot::config::{Config, Settings};
+use socpilot::config::Settings;
 use socpilot::control::ThrustMode;
-use socpilot::daemon::config::SensorSource;
 use socpilot::daemon::service::{Observation, Runtime};
-use socpilot::link::ids::{ComponentId, Identity, SystemId};
-use socpilot::link::messages::CopterMode;
-use socpilot::sim::autopilot::{AutopilotConfig, AutopilotCore, ThrottleSource};
-use socpilot::sim::endpoint::{Endpoint, EndpointConfig, Listen, PointMass};
+use socpilot::link::ids::ComponentId;
+use socpilot::sim::autopilot::ThrottleSource;
 use tokio::sync::watch;
+
+mod support;
+use support::{Autopilot, Daemon, copter, udpin};
 
 const GCS: u8 = 255;
 const STRANGER: u8 = 42;
@@ -129,23 +129,11 @@ fn change_altitude(m: f32) -> MavMessage {
     })
 }
 
+/// [`support::settings`], taking commands from [`GCS`] too.
 fn settings(mode: ThrustMode, endpoints: Vec<String>) -> Settings {
-    let mut s = Config::defaults();
-    s.config.sensor.source = SensorSource::Sim;
-    s.config.mavlink.endpoints = endpoints;
+    let mut s = support::settings(mode, endpoints);
     s.config.mavlink.command_systems = vec![GCS];
-    s.config.thrust.mode = mode;
-    s.config.sampling.rate_hz = 100.0;
-    s.config.estimator.rest_time_s = 0.5;
     s
-}
-
-fn rt() -> tokio::runtime::Runtime {
-    tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-        .unwrap()
 }
 
 /// What the daemon's observer told.
@@ -159,98 +147,43 @@ struct Seen {
 }
 
 /// The daemon in-process with an observer; stops when dropped.
-fn daemon(
-    rt: &tokio::runtime::Runtime,
-    s: Settings,
-) -> (watch::Receiver<Seen>, tokio::sync::oneshot::Sender<()>) {
-    let (obs_tx, mut obs_rx) = tokio::sync::mpsc::unbounded_channel();
-    let (seen_tx, seen) = watch::channel(Seen::default());
-    rt.spawn(async move {
-        while let Some(o) = obs_rx.recv().await {
-            seen_tx.send_modify(|s| match o {
-                Observation::Tick { engaged, .. } => {
-                    if s.engaged && !engaged {
-                        s.releases += 1;
-                    }
-                    s.engaged = engaged;
-                    s.ever_engaged |= engaged;
-                }
-                Observation::CommandRefused { system, total } => {
-                    s.refused = total;
-                    if !s.refused_from.contains(&system) {
-                        s.refused_from.push(system);
-                    }
-                }
-                _ => {}
-            });
+fn daemon(rt: &tokio::runtime::Runtime, s: Settings) -> (watch::Receiver<Seen>, Daemon) {
+    let (observer, seen) = support::observe(rt, |s: &mut Seen, o| match o {
+        Observation::Tick { engaged, .. } => {
+            if s.engaged && !engaged {
+                s.releases += 1;
+            }
+            s.engaged = engaged;
+            s.ever_engaged |= engaged;
         }
+        Observation::CommandRefused { system, total } => {
+            s.refused = total;
+            if !s.refused_from.contains(&system) {
+                s.refused_from.push(system);
+            }
+        }
+        _ => {}
     });
-    let (stop, stop_rx) = tokio::sync::oneshot::channel::<()>();
-    rt.spawn(async move {
-        socpilot::daemon::service::run_in(
-            s,
-            Runtime {
-                observer: Some(obs_tx),
-                ephemeral: true,
-                ..Default::default()
-            },
-            async move {
-                let _ = stop_rx.await;
-            },
-        )
-        .await
-        .expect("daemon runs");
-    });
-    (seen, stop)
-}
-
-/// A fake autopilot of system `system` on loopback, accepting RC overrides
-/// from system 1; its status and controller.
-fn autopilot(
-    rt: &tokio::runtime::Runtime,
-    system: u8,
-) -> (
-    socpilot::sim::endpoint::Controller,
-    watch::Receiver<socpilot::sim::autopilot::AutopilotStatus>,
-    SocketAddr,
-    tokio::sync::oneshot::Sender<()>,
-) {
-    let listen = Listen::bind("udpin:127.0.0.1:0").unwrap();
-    let addr = listen.local_addr().unwrap();
-    let mut cfg = AutopilotConfig {
-        identity: Identity::new(SystemId(system), ComponentId::AUTOPILOT),
-        ..Default::default()
-    };
-    cfg.params.sysid_mygcs = 1;
-    let ep = Endpoint::new(
-        AutopilotCore::new(cfg),
-        PointMass::hexarotor(),
-        EndpointConfig::default(),
-    )
-    .unwrap();
-    let (controller, status) = (ep.controller(), ep.status());
-    let (tx, rx) = tokio::sync::oneshot::channel::<()>();
-    rt.spawn(async move {
-        let _ = ep
-            .run(listen, async move {
-                let _ = rx.await;
-            })
-            .await;
-    });
-    (controller, status, addr, tx)
+    let daemon = support::start_daemon_in(
+        rt,
+        s,
+        Runtime {
+            observer: Some(observer),
+            ephemeral: true,
+            ..Default::default()
+        },
+    );
+    (seen, daemon)
 }
 
 #[test]
 fn commands_are_answered_only_for_allowed_systems_and_strangers_change_nothing() {
-    let rt = rt();
-    let (ap, ap_status, ap_addr, _stop_ap) = autopilot(&rt, 1);
+    let rt = support::runtime();
+    let ap = Autopilot::start(&rt, udpin(), copter(1));
     let mut gcs = Station::new();
-    let (mut seen, _stop) = daemon(
+    let (mut seen, _daemon) = daemon(
         &rt,
-        settings(
-            ThrustMode::Rc,
-            vec![format!("udpout:{ap_addr}"), gcs.endpoint()],
-        ),
+        settings(ThrustMode::Rc, vec![ap.endpoint(), gcs.endpoint()]),
     );
     // The allowed ground station is answered, COMMAND_LONG and COMMAND_INT.
     gcs.send(GCS, &request_battery_info());
@@ -277,10 +210,7 @@ fn commands_are_answered_only_for_allowed_systems_and_strangers_change_nothing()
 
     // Flying on the override: a stranger's flood of commands to socpilot
     // (altitude targets, parameter writes, requests) changes nothing.
-    ap.with_core(|c, now| {
-        c.set_mode(now, CopterMode::Stabilize);
-        let _ = c.arm(now);
-    });
+    ap.arm_stabilize();
     rt.block_on(async {
         tokio::time::timeout(Duration::from_secs(10), seen.wait_for(|s| s.engaged))
             .await
@@ -331,7 +261,7 @@ fn commands_are_answered_only_for_allowed_systems_and_strangers_change_nothing()
     );
     let now = seen.borrow().clone();
     assert!(now.engaged && now.releases == 0, "{now:?}");
-    assert_eq!(ap_status.borrow().source, ThrottleSource::RcOverride);
+    assert_eq!(ap.status.borrow().source, ThrottleSource::RcOverride);
     // The allowed station still is answered.
     gcs.send(GCS, &request_battery_info());
     assert_eq!(
@@ -342,9 +272,9 @@ fn commands_are_answered_only_for_allowed_systems_and_strangers_change_nothing()
 
 #[test]
 fn an_altitude_target_is_taken_only_from_an_allowed_system() {
-    let rt = rt();
+    let rt = support::runtime();
     let mut gcs = Station::new();
-    let (_seen, _stop) = daemon(&rt, settings(ThrustMode::Setpoint, vec![gcs.endpoint()]));
+    let (_seen, _daemon) = daemon(&rt, settings(ThrustMode::Setpoint, vec![gcs.endpoint()]));
     gcs.send(STRANGER, &change_altitude(30.0));
     assert_eq!(
         gcs.ack(
@@ -367,20 +297,14 @@ fn an_altitude_target_is_taken_only_from_an_allowed_system() {
 
 #[test]
 fn another_vehicles_armed_autopilot_is_never_commanded() {
-    let rt = rt();
+    let rt = support::runtime();
     // System 2's autopilot, armed in STABILIZE, accepting overrides from 1.
-    let (other, other_status, other_addr, _stop_other) = autopilot(&rt, 2);
-    other.with_core(|c, now| {
-        c.set_mode(now, CopterMode::Stabilize);
-        let _ = c.arm(now);
-    });
+    let other = Autopilot::start(&rt, udpin(), copter(2));
+    other.arm_stabilize();
     let mut gcs = Station::new();
-    let (seen, _stop) = daemon(
+    let (seen, _daemon) = daemon(
         &rt,
-        settings(
-            ThrustMode::Rc,
-            vec![format!("udpout:{other_addr}"), gcs.endpoint()],
-        ),
+        settings(ThrustMode::Rc, vec![other.endpoint(), gcs.endpoint()]),
     );
     // Its heartbeats reach the daemon (the station sees the daemon's
     // frames, so the link runs); for a few heartbeat periods nothing of
@@ -391,8 +315,8 @@ fn another_vehicles_armed_autopilot_is_never_commanded() {
     });
     assert!(addressed_to_2.is_none(), "{addressed_to_2:?}");
     assert!(!seen.borrow().ever_engaged);
-    assert!(other_status.borrow().armed);
-    assert_ne!(other_status.borrow().source, ThrottleSource::RcOverride);
+    assert!(other.status.borrow().armed);
+    assert_ne!(other.status.borrow().source, ThrottleSource::RcOverride);
 }
 
 #[test]

@@ -5,143 +5,90 @@
 use std::time::{Duration, Instant};
 
 use mavlink::dialects::common::MavMessage;
-use socpilot::config::{Config, Settings};
+use socpilot::config::Settings;
 use socpilot::control::ThrustMode;
 use socpilot::daemon::config::SensorSource;
 use socpilot::link::messages::CopterMode;
-use socpilot::sim::autopilot::{AutopilotConfig, AutopilotCore};
-use socpilot::sim::endpoint::{Endpoint, EndpointConfig, Listen, PointMass};
+use socpilot::sim::autopilot::AutopilotConfig;
+use socpilot::sim::endpoint::Listen;
 
 mod support;
-use support::Gcs;
+use support::{Autopilot, Daemon, Gcs, overriding, releasing, says};
 
+/// [`support::settings`], keeping the state in `state` (saved every 0.5 s).
 fn settings(
     mode: ThrustMode,
     endpoints: Vec<String>,
     state: Option<std::path::PathBuf>,
 ) -> Settings {
-    let mut s = Config::defaults();
-    s.config.sensor.source = SensorSource::Sim;
-    s.config.mavlink.endpoints = endpoints;
-    s.config.thrust.mode = mode;
-    s.config.sampling.rate_hz = 100.0;
-    s.config.estimator.rest_time_s = 0.5;
+    let mut s = support::settings(mode, endpoints);
     s.config.persistence.state_file = state;
     s.config.persistence.save_interval_s = 0.5;
     s
 }
 
+/// The fake autopilot and the runtime it (and the daemon) run on.
 struct Rig {
+    ap: Autopilot,
     runtime: tokio::runtime::Runtime,
-    autopilot: socpilot::sim::endpoint::Controller,
-    ap_status: tokio::sync::watch::Receiver<socpilot::sim::autopilot::AutopilotStatus>,
-    ap_addr: std::net::SocketAddr,
-    stop_ap: Option<tokio::sync::oneshot::Sender<()>>,
 }
 
+/// The fake autopilot on a loopback UDP port, its configuration changed by
+/// `params`.
 fn autopilot(params: impl FnOnce(&mut AutopilotConfig)) -> Rig {
-    autopilot_on(Listen::bind("udpin:127.0.0.1:0").unwrap(), params)
+    autopilot_on(support::udpin(), params)
 }
 
-/// The fake autopilot on `listen` (its address, if a socket, for
-/// [`Rig::ap_endpoint`]).
+/// The fake autopilot on `listen`.
 fn autopilot_on(listen: Listen, params: impl FnOnce(&mut AutopilotConfig)) -> Rig {
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-        .unwrap();
+    let runtime = support::runtime();
     let mut cfg = AutopilotConfig::default();
     params(&mut cfg);
-    let ap_addr = listen
-        .local_addr()
-        .unwrap_or_else(|| std::net::SocketAddr::from(([127, 0, 0, 1], 0)));
-    let endpoint = Endpoint::new(
-        AutopilotCore::new(cfg),
-        PointMass::hexarotor(),
-        EndpointConfig::default(),
-    )
-    .unwrap();
-    let controller = endpoint.controller();
-    let ap_status = endpoint.status();
-    let (tx, rx) = tokio::sync::oneshot::channel::<()>();
-    runtime.spawn(async move {
-        let _ = endpoint
-            .run(listen, async move {
-                let _ = rx.await;
-            })
-            .await;
-    });
-    Rig {
-        runtime,
-        autopilot: controller,
-        ap_status,
-        ap_addr,
-        stop_ap: Some(tx),
-    }
+    let ap = Autopilot::start(&runtime, listen, cfg);
+    Rig { ap, runtime }
 }
 
 impl Rig {
-    fn start_daemon(
-        &self,
-        s: Settings,
-    ) -> (
-        tokio::sync::oneshot::Sender<()>,
-        tokio::task::JoinHandle<()>,
-    ) {
-        let (tx, rx) = tokio::sync::oneshot::channel::<()>();
-        let handle = self.runtime.spawn(async move {
-            socpilot::daemon::service::run(s, async move {
-                let _ = rx.await;
-            })
-            .await
-            .expect("daemon runs");
-        });
-        (tx, handle)
+    /// The daemon's settings in `mode`, sending to the autopilot and to
+    /// `gcs`, without a state file.
+    fn settings(&self, mode: ThrustMode, gcs: &Gcs) -> Settings {
+        settings(mode, vec![self.ap.endpoint(), gcs.endpoint()], None)
     }
 
-    /// As [`Rig::start_daemon`], on `runtime` (a chip of the test's own).
-    fn start_daemon_in(
-        &self,
-        s: Settings,
-        runtime: socpilot::daemon::service::Runtime,
-    ) -> (
-        tokio::sync::oneshot::Sender<()>,
-        tokio::task::JoinHandle<()>,
-    ) {
-        let (tx, rx) = tokio::sync::oneshot::channel::<()>();
-        let handle = self.runtime.spawn(async move {
-            socpilot::daemon::service::run_in(s, runtime, async move {
-                let _ = rx.await;
-            })
-            .await
-            .expect("daemon runs");
-        });
-        (tx, handle)
+    /// The daemon with `s`, on the rig's runtime.
+    fn start_daemon(&self, s: Settings) -> Daemon {
+        support::start_daemon(&self.runtime, s)
     }
 
-    fn ap_endpoint(&self) -> String {
-        format!("udpout:{}", self.ap_addr)
+    /// Disarms the autopilot (forced, as in the air).
+    fn disarm(&self) {
+        self.ap.controller.with_core(|c, now| {
+            let _ = c.disarm(now, true);
+        });
     }
 }
 
-impl Drop for Rig {
-    fn drop(&mut self) {
-        if let Some(tx) = self.stop_ap.take() {
-            let _ = tx.send(());
-        }
-    }
+/// After a disarm the daemon must hand the throttle back and keep off it:
+/// a release within 2 s, then not one override for 500 ms (a command on a
+/// stale "armed" would fly a vehicle on the ground). `how` names the link
+/// the disarm came over.
+fn assert_released_after_disarm(gcs: &Gcs, how: &str) {
+    let released = gcs.wait_for(Duration::from_secs(2), |_, m| releasing(m));
+    assert!(released.is_some(), "no release after the disarm {how}");
+    let t0 = Instant::now();
+    let late = gcs.wait_for(Duration::from_millis(500), |_, m| overriding(m));
+    assert!(
+        late.is_none(),
+        "override after disarm ({:?} later)",
+        t0.elapsed()
+    );
 }
 
 #[test]
 fn heartbeats_and_battery_status_from_the_right_ids() {
     let rig = autopilot(|_| {});
     let gcs = Gcs::new();
-    let (stop, done) = rig.start_daemon(settings(
-        ThrustMode::Off,
-        vec![rig.ap_endpoint(), gcs.endpoint()],
-        None,
-    ));
+    let daemon = rig.start_daemon(rig.settings(ThrustMode::Off, &gcs));
     for (component, mav_type) in [
         (
             191u8,
@@ -178,19 +125,14 @@ fn heartbeats_and_battery_status_from_the_right_ids() {
     );
     assert!(b.voltages[1..].iter().all(|&v| v == u16::MAX));
     assert!(b.battery_remaining >= 95, "{}", b.battery_remaining);
-    stop.send(()).unwrap();
-    rig.runtime.block_on(done).unwrap();
+    daemon.stop(&rig.runtime);
 }
 
 #[test]
 fn rc_override_only_while_armed_and_released_cleanly() {
     let rig = autopilot(|c| c.params.sysid_mygcs = 1);
     let gcs = Gcs::new();
-    let (stop, done) = rig.start_daemon(settings(
-        ThrustMode::Rc,
-        vec![rig.ap_endpoint(), gcs.endpoint()],
-        None,
-    ));
+    let daemon = rig.start_daemon(rig.settings(ThrustMode::Rc, &gcs));
     // Disarmed: no override at all.
     assert!(
         gcs.wait_for(Duration::from_secs(2), |_, m| matches!(
@@ -200,43 +142,21 @@ fn rc_override_only_while_armed_and_released_cleanly() {
         .is_none(),
         "override while disarmed"
     );
-    rig.autopilot.with_core(|c, now| {
-        c.set_mode(now, CopterMode::Stabilize);
-        let _ = c.arm(now);
-    });
-    let Some((_, MavMessage::RC_CHANNELS_OVERRIDE(o))) = gcs.wait_for(Duration::from_secs(5), |_, m| {
-        matches!(m, MavMessage::RC_CHANNELS_OVERRIDE(o) if o.chan3_raw != u16::MAX && o.chan3_raw != 0)
-    }) else {
+    rig.ap.arm_stabilize();
+    let Some((_, MavMessage::RC_CHANNELS_OVERRIDE(o))) =
+        gcs.wait_for(Duration::from_secs(5), |_, m| overriding(m))
+    else {
         panic!("no override when armed")
     };
     assert!((1100..=1900).contains(&o.chan3_raw), "{}", o.chan3_raw);
     assert_eq!(o.chan1_raw, u16::MAX, "other channels are ignored, never 0");
     // Disarm: the override stops (within a control period or two) and the
     // channel is released.
-    let mut status = rig.ap_status.clone();
-    rig.autopilot.with_core(|c, now| {
-        let _ = c.disarm(now, true);
-    });
+    let mut status = rig.ap.status.clone();
+    rig.disarm();
     rig.runtime.block_on(status.wait_for(|s| !s.armed)).unwrap();
-    let released = gcs.wait_for(
-        Duration::from_secs(2),
-        |_, m| matches!(m, MavMessage::RC_CHANNELS_OVERRIDE(o) if o.chan3_raw == 0),
-    );
-    assert!(
-        released.is_some(),
-        "no release after the disarm over serial"
-    );
-    let t0 = Instant::now();
-    let late = gcs.wait_for(Duration::from_millis(500), |_, m| {
-        matches!(m, MavMessage::RC_CHANNELS_OVERRIDE(o) if o.chan3_raw != 0 && o.chan3_raw != u16::MAX)
-    });
-    assert!(
-        late.is_none(),
-        "override after disarm ({:?} later)",
-        t0.elapsed()
-    );
-    stop.send(()).unwrap();
-    rig.runtime.block_on(done).unwrap();
+    assert_released_after_disarm(&gcs, "over UDP");
+    daemon.stop(&rig.runtime);
 }
 
 #[test]
@@ -246,28 +166,18 @@ fn double_compensation_is_refused() {
         c.params.mot_bat_volt_max = 16.8;
     });
     let gcs = Gcs::new();
-    let (stop, done) = rig.start_daemon(settings(
-        ThrustMode::Rc,
-        vec![rig.ap_endpoint(), gcs.endpoint()],
-        None,
-    ));
-    rig.autopilot.with_core(|c, now| {
-        c.set_mode(now, CopterMode::Stabilize);
-        let _ = c.arm(now);
-    });
+    let daemon = rig.start_daemon(rig.settings(ThrustMode::Rc, &gcs));
+    rig.ap.arm_stabilize();
     let warning = gcs.wait_for(Duration::from_secs(5), |_, m| {
-        matches!(m, MavMessage::STATUSTEXT(t) if String::from_utf8_lossy(&t.text.to_vec()).contains("double compensation"))
+        says(m, "double compensation")
     });
     assert!(warning.is_some(), "no STATUSTEXT about double compensation");
     assert!(
-        gcs.wait_for(Duration::from_secs(2), |_, m| {
-            matches!(m, MavMessage::RC_CHANNELS_OVERRIDE(o) if o.chan3_raw != u16::MAX && o.chan3_raw != 0)
-        })
-        .is_none(),
+        gcs.wait_for(Duration::from_secs(2), |_, m| overriding(m))
+            .is_none(),
         "override despite the autopilot's own compensation"
     );
-    stop.send(()).unwrap();
-    rig.runtime.block_on(done).unwrap();
+    daemon.stop(&rig.runtime);
 }
 
 #[test]
@@ -276,40 +186,30 @@ fn state_is_saved_on_shutdown_and_resumed() {
     let path = dir.path().join("state.json");
     let rig = autopilot(|_| {});
     let gcs = Gcs::new();
-    let (stop, done) = rig.start_daemon(settings(
-        ThrustMode::Off,
-        vec![rig.ap_endpoint(), gcs.endpoint()],
-        Some(path.clone()),
-    ));
-    assert!(
-        gcs.wait_for(
-            Duration::from_secs(10),
-            |_, m| matches!(m, MavMessage::BATTERY_STATUS(b) if b.battery_remaining >= 0)
-        )
-        .is_some()
-    );
-    stop.send(()).unwrap();
-    rig.runtime.block_on(done).unwrap();
+    // The daemon on the state file until it reports a SOC, then shut down.
+    let run_until_soc = || {
+        let daemon = rig.start_daemon(settings(
+            ThrustMode::Off,
+            vec![rig.ap.endpoint(), gcs.endpoint()],
+            Some(path.clone()),
+        ));
+        assert!(
+            gcs.wait_for(
+                Duration::from_secs(10),
+                |_, m| matches!(m, MavMessage::BATTERY_STATUS(b) if b.battery_remaining >= 0)
+            )
+            .is_some()
+        );
+        daemon.stop(&rig.runtime);
+    };
+    run_until_soc();
     let saved = socpilot::daemon::state::load(&path)
         .unwrap()
         .expect("state saved at shutdown");
     assert_eq!(saved.profile_name, "zippy-5000-4s");
     // A corrupt file is reported and ignored: the daemon still starts.
     std::fs::write(&path, b"{ not json").unwrap();
-    let (stop, done) = rig.start_daemon(settings(
-        ThrustMode::Off,
-        vec![rig.ap_endpoint(), gcs.endpoint()],
-        Some(path.clone()),
-    ));
-    assert!(
-        gcs.wait_for(
-            Duration::from_secs(10),
-            |_, m| matches!(m, MavMessage::BATTERY_STATUS(b) if b.battery_remaining >= 0)
-        )
-        .is_some()
-    );
-    stop.send(()).unwrap();
-    rig.runtime.block_on(done).unwrap();
+    run_until_soc();
     assert!(
         socpilot::daemon::state::load(&path).unwrap().is_some(),
         "rewritten"
@@ -333,13 +233,9 @@ fn a_bad_config_exits_78_naming_the_key() {
 fn setpoint_mode_streams_thrust_only_in_guided() {
     let rig = autopilot(|c| c.params.guid_options = 8);
     let gcs = Gcs::new();
-    let (stop, done) = rig.start_daemon(settings(
-        ThrustMode::Setpoint,
-        vec![rig.ap_endpoint(), gcs.endpoint()],
-        None,
-    ));
+    let daemon = rig.start_daemon(rig.settings(ThrustMode::Setpoint, &gcs));
     let thrust = |m: &MavMessage| matches!(m, MavMessage::SET_ATTITUDE_TARGET(_));
-    rig.autopilot.with_core(|c, now| {
+    rig.ap.controller.with_core(|c, now| {
         c.set_mode(now, CopterMode::AltHold);
         let _ = c.arm(now);
         c.set_altitude_target(3.0);
@@ -349,7 +245,8 @@ fn setpoint_mode_streams_thrust_only_in_guided() {
         gcs.wait_for(Duration::from_secs(2), |_, m| thrust(m))
             .is_none()
     );
-    rig.autopilot
+    rig.ap
+        .controller
         .with_core(|c, now| c.set_mode(now, CopterMode::GuidedNoGps));
     let Some((h, MavMessage::SET_ATTITUDE_TARGET(t))) =
         gcs.wait_for(Duration::from_secs(5), |_, m| thrust(m))
@@ -359,24 +256,19 @@ fn setpoint_mode_streams_thrust_only_in_guided() {
     assert_eq!((h.system_id, h.component_id), (1, 191));
     assert!((0.0..=0.9).contains(&t.thrust), "{}", t.thrust);
     // The autopilot flies on socpilot's thrust.
-    let mut status = rig.ap_status.clone();
+    let mut status = rig.ap.status.clone();
     rig.runtime
         .block_on(status.wait_for(|s| s.source == socpilot::sim::autopilot::ThrottleSource::Guided))
         .unwrap();
-    stop.send(()).unwrap();
-    rig.runtime.block_on(done).unwrap();
+    daemon.stop(&rig.runtime);
 }
 
 #[test]
 fn feedforward_writes_the_hover_parameter_in_small_steps() {
     let rig = autopilot(|c| c.params.mot_thst_hover = 0.45);
     let gcs = Gcs::new();
-    let (stop, done) = rig.start_daemon(settings(
-        ThrustMode::Feedforward,
-        vec![rig.ap_endpoint(), gcs.endpoint()],
-        None,
-    ));
-    rig.autopilot.with_core(|c, now| {
+    let daemon = rig.start_daemon(rig.settings(ThrustMode::Feedforward, &gcs));
+    rig.ap.controller.with_core(|c, now| {
         c.set_mode(now, CopterMode::AltHold);
         let _ = c.arm(now);
     });
@@ -396,42 +288,31 @@ fn feedforward_writes_the_hover_parameter_in_small_steps() {
         "{}",
         p.param_value
     );
-    let mut status = rig.ap_status.clone();
+    let mut status = rig.ap.status.clone();
     rig.runtime
         .block_on(status.wait_for(|s| s.hover_thrust > 0.455))
         .unwrap();
-    stop.send(()).unwrap();
-    rig.runtime.block_on(done).unwrap();
+    daemon.stop(&rig.runtime);
 }
 
 #[test]
 fn a_lost_autopilot_stops_the_override() {
-    let mut rig = autopilot(|c| c.params.sysid_mygcs = 1);
+    let rig = autopilot(|c| c.params.sysid_mygcs = 1);
     let gcs = Gcs::new();
-    let mut s = settings(
-        ThrustMode::Rc,
-        vec![rig.ap_endpoint(), gcs.endpoint()],
-        None,
-    );
+    let mut s = rig.settings(ThrustMode::Rc, &gcs);
     s.config.mavlink.heartbeat_timeout_ms = 1000;
-    let (stop, done) = rig.start_daemon(s);
-    rig.autopilot.with_core(|c, now| {
-        c.set_mode(now, CopterMode::Stabilize);
-        let _ = c.arm(now);
-    });
-    let overriding = |m: &MavMessage| matches!(m, MavMessage::RC_CHANNELS_OVERRIDE(o) if o.chan3_raw != 0 && o.chan3_raw != u16::MAX);
+    let daemon = rig.start_daemon(s);
+    rig.ap.arm_stabilize();
     assert!(
         gcs.wait_for(Duration::from_secs(5), |_, m| overriding(m))
             .is_some()
     );
     // The autopilot goes away: no heartbeat any more.
     let stopped_at = Instant::now();
-    let _ = rig.stop_ap.take().unwrap().send(());
+    rig.ap.stop(&rig.runtime);
     // Overrides stop within the heartbeat timeout plus a control period or
     // two, with a STATUSTEXT saying why.
-    let why = gcs.wait_for(Duration::from_secs(3), |_, m| {
-        matches!(m, MavMessage::STATUSTEXT(t) if String::from_utf8_lossy(&t.text.to_vec()).contains("override stopped"))
-    });
+    let why = gcs.wait_for(Duration::from_secs(3), |_, m| says(m, "override stopped"));
     assert!(why.is_some(), "no STATUSTEXT on release");
     let released_after = stopped_at.elapsed();
     assert!(
@@ -442,21 +323,16 @@ fn a_lost_autopilot_stops_the_override() {
         gcs.wait_for(Duration::from_millis(500), |_, m| overriding(m))
             .is_none()
     );
-    stop.send(()).unwrap();
-    rig.runtime.block_on(done).unwrap();
+    daemon.stop(&rig.runtime);
 }
 
 #[test]
 fn the_autopilot_power_module_can_be_the_sensor() {
     let rig = autopilot(|_| {});
     let gcs = Gcs::new();
-    let mut s = settings(
-        ThrustMode::Off,
-        vec![rig.ap_endpoint(), gcs.endpoint()],
-        None,
-    );
+    let mut s = rig.settings(ThrustMode::Off, &gcs);
     s.config.sensor.source = SensorSource::Mavlink;
-    let (stop, done) = rig.start_daemon(s);
+    let daemon = rig.start_daemon(s);
     // The point-mass plant's pack at rest: about 16.8 V, reported from
     // SYS_STATUS and not stale (asked for at 20 Hz).
     let bs = gcs.wait_for(Duration::from_secs(10), |h, m| {
@@ -472,8 +348,7 @@ fn the_autopilot_power_module_can_be_the_sensor() {
         "{:?}",
         b.voltages
     );
-    stop.send(()).unwrap();
-    rig.runtime.block_on(done).unwrap();
+    daemon.stop(&rig.runtime);
 }
 
 /// A simulated AD7997 on a full pack at rest, with its fault switch.
@@ -501,13 +376,10 @@ fn a_dead_sensor_stops_the_override_and_it_comes_back() {
     use socpilot::sim::ad7997::Fault;
     let rig = autopilot(|c| c.params.sysid_mygcs = 1);
     let gcs = Gcs::new();
-    let s = settings(
-        ThrustMode::Rc,
-        vec![rig.ap_endpoint(), gcs.endpoint()],
-        None,
-    );
+    let s = rig.settings(ThrustMode::Rc, &gcs);
     let (chip, control) = chip(&s);
-    let (stop, done) = rig.start_daemon_in(
+    let daemon = support::start_daemon_in(
+        &rig.runtime,
         s,
         socpilot::daemon::service::Runtime {
             sim_chip: Some(chip),
@@ -515,13 +387,7 @@ fn a_dead_sensor_stops_the_override_and_it_comes_back() {
             ..Default::default()
         },
     );
-    rig.autopilot.with_core(|c, now| {
-        c.set_mode(now, CopterMode::Stabilize);
-        let _ = c.arm(now);
-    });
-    let overriding = |m: &MavMessage| matches!(m, MavMessage::RC_CHANNELS_OVERRIDE(o) if o.chan3_raw != 0 && o.chan3_raw != u16::MAX);
-    let released =
-        |m: &MavMessage| matches!(m, MavMessage::RC_CHANNELS_OVERRIDE(o) if o.chan3_raw == 0);
+    rig.ap.arm_stabilize();
     assert!(
         gcs.wait_for(Duration::from_secs(5), |_, m| overriding(m))
             .is_some(),
@@ -536,7 +402,7 @@ fn a_dead_sensor_stops_the_override_and_it_comes_back() {
         if overriding(m) {
             last_command = Instant::now();
         }
-        released(m)
+        releasing(m)
     });
     assert!(release.is_some(), "the RC channel was not released");
     let released_after = failed_at.elapsed();
@@ -580,8 +446,7 @@ fn a_dead_sensor_stops_the_override_and_it_comes_back() {
     });
     assert!(back.is_some(), "no override after the sensor came back");
     assert!(said_stale, "no STATUSTEXT about stale data");
-    stop.send(()).unwrap();
-    rig.runtime.block_on(done).unwrap();
+    daemon.stop(&rig.runtime);
 }
 
 #[test]
@@ -595,7 +460,7 @@ fn the_override_reaches_the_autopilot_over_a_serial_cable() {
         |c| c.params.sysid_mygcs = 1,
     );
     let gcs = Gcs::new();
-    let (stop, done) = rig.start_daemon(settings(
+    let daemon = rig.start_daemon(settings(
         ThrustMode::Rc,
         vec![format!("serial:{}:921600", cable.a), gcs.endpoint()],
         None,
@@ -603,11 +468,8 @@ fn the_override_reaches_the_autopilot_over_a_serial_cable() {
     // The autopilot's heartbeat crossed the cable: the daemon knows it and
     // asked for its sag-compensation parameters, so a STATUSTEXT about the
     // connection is not needed; arm and wait for the override to arrive.
-    rig.autopilot.with_core(|c, now| {
-        c.set_mode(now, CopterMode::Stabilize);
-        let _ = c.arm(now);
-    });
-    let mut status = rig.ap_status.clone();
+    rig.ap.arm_stabilize();
+    let mut status = rig.ap.status.clone();
     let got = rig.runtime.block_on(async {
         tokio::time::timeout(
             Duration::from_secs(10),
@@ -625,31 +487,11 @@ fn the_override_reaches_the_autopilot_over_a_serial_cable() {
     assert!(
         matches!(got, Ok(Ok(_))),
         "the autopilot never flew on the serial override: {:?}",
-        *rig.ap_status.borrow()
+        *rig.ap.status.borrow()
     );
-    // Disarm: the release crosses the cable too.
-    rig.autopilot.with_core(|c, now| {
-        let _ = c.disarm(now, true);
-    });
     // Disarm: the heartbeat saying so crosses the cable, and the release
     // comes back within 100 ms of it (plus one heartbeat period at most).
-    let released = gcs.wait_for(
-        Duration::from_secs(2),
-        |_, m| matches!(m, MavMessage::RC_CHANNELS_OVERRIDE(o) if o.chan3_raw == 0),
-    );
-    assert!(
-        released.is_some(),
-        "no release after the disarm over serial"
-    );
-    let t0 = Instant::now();
-    let late = gcs.wait_for(Duration::from_millis(500), |_, m| {
-        matches!(m, MavMessage::RC_CHANNELS_OVERRIDE(o) if o.chan3_raw != 0 && o.chan3_raw != u16::MAX)
-    });
-    assert!(
-        late.is_none(),
-        "override after disarm ({:?} later)",
-        t0.elapsed()
-    );
-    stop.send(()).unwrap();
-    rig.runtime.block_on(done).unwrap();
+    rig.disarm();
+    assert_released_after_disarm(&gcs, "over serial");
+    daemon.stop(&rig.runtime);
 }

@@ -15,11 +15,11 @@ use mavlink::dialects::common::{
     PARAM_VALUE_DATA,
 };
 use socpilot::control::ThrustMode;
-use socpilot::sim::endpoint::Listen;
 
 mod fault_rig;
 mod support;
-use fault_rig::{Autopilot, Wire, copter, copter_heartbeat, from, overriding, releasing};
+use fault_rig::{Wire, copter_heartbeat, from};
+use support::{Autopilot, copter, overriding, releasing, says};
 
 const RATE_PER_S: u64 = 10_000;
 const FLOOD_S: u64 = 6;
@@ -95,11 +95,11 @@ fn udp_drops(port: u16) -> Option<u64> {
 
 #[test]
 fn a_flood_of_other_systems_traffic_does_not_disturb_the_override() {
-    let rt = fault_rig::runtime();
-    let listen = Listen::bind("udpin:127.0.0.1:0").unwrap();
+    let rt = support::runtime();
+    let listen = support::udpin();
     let wire = Wire::new(listen.local_addr().unwrap());
     let ap = Autopilot::start(&rt, listen, copter(1));
-    let (stop, done) = fault_rig::start_daemon(
+    let daemon = support::start_daemon(
         &rt,
         fault_rig::settings(ThrustMode::Rc, vec![wire.endpoint()], TIMEOUT_MS),
     );
@@ -153,11 +153,7 @@ fn a_flood_of_other_systems_traffic_does_not_disturb_the_override() {
             per_second[k] += 1;
         }
         releases += u32::from(releasing(&s.msg));
-        if let MavMessage::STATUSTEXT(t) = &s.msg
-            && String::from_utf8_lossy(&t.text.to_vec()).contains("override stopped")
-        {
-            stopped_texts += 1;
-        }
+        stopped_texts += u32::from(says(&s.msg, "override stopped"));
         if k == 1 && rss_mid == 0 {
             // After a second of flood: buffers and tables at their size.
             rss_mid = fault_rig::vm_rss_kb();
@@ -206,7 +202,6 @@ fn a_flood_of_other_systems_traffic_does_not_disturb_the_override() {
         "FIGURES flood: injected {sent} frames, crashes 0, releases {releases}, min rate \
          {min_rate}/s of {base_rate:.1}/s, RSS growth {growth} kB after the first second"
     );
-    stop.send(()).unwrap();
-    rt.block_on(done).unwrap();
+    daemon.stop(&rt);
     ap.stop(&rt);
 }

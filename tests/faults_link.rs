@@ -19,7 +19,8 @@ use socpilot::sim::endpoint::Listen;
 
 mod fault_rig;
 mod support;
-use fault_rig::{Autopilot, Seen, Wire, copter, overriding, releasing, runtime, settings};
+use fault_rig::{Seen, Wire, settings};
+use support::{Autopilot, copter, overriding, releasing, runtime, says, start_daemon};
 
 /// The heartbeat timeout the tests run with (the default is 3 s; shorter
 /// keeps them quick, and the rule is the same).
@@ -43,6 +44,42 @@ impl Watch {
             self.commands += 1;
         }
     }
+
+    /// Frames on `wire`, each seen, until the daemon sends one that `pred`
+    /// accepts or `within` passes: every wait of these tests goes through
+    /// the watch, so its last heartbeat and command are never stale.
+    fn next_from_daemon(
+        &mut self,
+        wire: &Wire,
+        within: Duration,
+        pred: fn(&MavMessage) -> bool,
+    ) -> Option<Seen> {
+        wire.wait_for(within, |s| {
+            self.see(s);
+            !s.from_autopilot && pred(&s.msg)
+        })
+    }
+
+    /// How many overrides the daemon sends on `wire` in the next `within`.
+    fn commands_during(&mut self, wire: &Wire, within: Duration) -> u32 {
+        let n = self.commands;
+        wire.watch(within, |s| self.see(s));
+        self.commands - n
+    }
+}
+
+/// Arms `ap` and waits (10 s at most) for the daemon's first override on
+/// `wire`: where the link-fault tests start from. The watch has seen every
+/// frame until then.
+fn armed_and_overridden(ap: &Autopilot, wire: &Wire) -> Watch {
+    ap.arm_stabilize();
+    let mut w = Watch::default();
+    assert!(
+        w.next_from_daemon(wire, Duration::from_secs(10), overriding)
+            .is_some(),
+        "no override at the start"
+    );
+    w
 }
 
 /// Binds `addr` again once the previous socket on it has been dropped.
@@ -64,24 +101,15 @@ fn rebind(addr: std::net::SocketAddr) -> Listen {
 fn the_autopilot_goes_away_and_comes_back_on_the_same_port() {
     const CYCLES: usize = 3;
     let rt = runtime();
-    let listen = Listen::bind("udpin:127.0.0.1:0").unwrap();
+    let listen = support::udpin();
     let ap_addr = listen.local_addr().unwrap();
     let wire = Wire::new(ap_addr);
     let mut ap = Autopilot::start(&rt, listen, copter(1));
-    let (stop, done) = fault_rig::start_daemon(
+    let daemon = start_daemon(
         &rt,
         settings(ThrustMode::Rc, vec![wire.endpoint()], TIMEOUT_MS),
     );
-    ap.arm_stabilize();
-    let mut w = Watch::default();
-    assert!(
-        wire.wait_for(Duration::from_secs(10), |s| {
-            w.see(s);
-            !s.from_autopilot && overriding(&s.msg)
-        })
-        .is_some(),
-        "no override at the start"
-    );
+    let mut w = armed_and_overridden(&ap, &wire);
     let mut stops = Vec::new();
     let mut recoveries = Vec::new();
     for cycle in 0..CYCLES {
@@ -90,10 +118,8 @@ fn the_autopilot_goes_away_and_comes_back_on_the_same_port() {
         wire.watch(Duration::from_millis(300), |s| w.see(s));
         ap.stop(&rt);
         let gone = Instant::now();
-        let release = wire.wait_for(Duration::from_millis(TIMEOUT_MS + 2000), |s| {
-            w.see(s);
-            !s.from_autopilot && releasing(&s.msg)
-        });
+        let release =
+            w.next_from_daemon(&wire, Duration::from_millis(TIMEOUT_MS + 2000), releasing);
         let release = release.unwrap_or_else(|| panic!("cycle {cycle}: no release"));
         let last_hb = w.last_heartbeat.expect("a heartbeat was seen");
         let stop_after = release.at - last_hb;
@@ -111,10 +137,9 @@ fn the_autopilot_goes_away_and_comes_back_on_the_same_port() {
             "cycle {cycle}: released early, {stop_after:?} after the last heartbeat"
         );
         // Nothing while it is away.
-        let n = w.commands;
-        wire.watch(Duration::from_millis(500), |s| w.see(s));
         assert_eq!(
-            w.commands, n,
+            w.commands_during(&wire, Duration::from_millis(500)),
+            0,
             "cycle {cycle}: override while the autopilot is away"
         );
         // It comes back on the same port, armed in the right mode.
@@ -122,10 +147,7 @@ fn the_autopilot_goes_away_and_comes_back_on_the_same_port() {
         let back = Instant::now();
         ap = Autopilot::start(&rt, listen, copter(1));
         ap.arm_stabilize();
-        let resumed = wire.wait_for(Duration::from_secs(5), |s| {
-            w.see(s);
-            !s.from_autopilot && overriding(&s.msg)
-        });
+        let resumed = w.next_from_daemon(&wire, Duration::from_secs(5), overriding);
         let resumed =
             resumed.unwrap_or_else(|| panic!("cycle {cycle}: no override after the return"));
         let recovery = resumed.at - back;
@@ -147,8 +169,7 @@ fn the_autopilot_goes_away_and_comes_back_on_the_same_port() {
         stops.iter().max().unwrap(),
         recoveries.iter().max().unwrap()
     );
-    stop.send(()).unwrap();
-    rt.block_on(done).unwrap();
+    daemon.stop(&rt);
     ap.stop(&rt);
 }
 
@@ -179,17 +200,8 @@ fn an_autopilot_reboot_is_noticed_and_its_streams_and_parameters_asked_for_again
     let mut s = settings(ThrustMode::Rc, vec![wire.endpoint()], TIMEOUT_MS);
     s.config.sensor.source = SensorSource::Mavlink;
     let mut ap = Autopilot::start(&rt, Listen::Udp(socket.try_clone().unwrap()), copter(1));
-    let (stop, done) = fault_rig::start_daemon(&rt, s);
-    ap.arm_stabilize();
-    let mut w = Watch::default();
-    assert!(
-        wire.wait_for(Duration::from_secs(10), |s| {
-            w.see(s);
-            !s.from_autopilot && overriding(&s.msg)
-        })
-        .is_some(),
-        "no override at the start"
-    );
+    let daemon = start_daemon(&rt, s);
+    let mut w = armed_and_overridden(&ap, &wire);
     // Up for a few seconds: its boot time is well past the tolerance.
     wire.watch(Duration::from_secs(2), |s| w.see(s));
 
@@ -214,9 +226,7 @@ fn an_autopilot_reboot_is_noticed_and_its_streams_and_parameters_asked_for_again
             if s.from_autopilot {
                 return;
             }
-            if matches!(&s.msg, MavMessage::STATUSTEXT(t)
-                if String::from_utf8_lossy(&t.text.to_vec()).contains("double compensation"))
-            {
+            if says(&s.msg, "double compensation") {
                 warned.get_or_insert(s.at);
             }
             if asks_for_sys_status(&s.msg) {
@@ -257,10 +267,9 @@ fn an_autopilot_reboot_is_noticed_and_its_streams_and_parameters_asked_for_again
                 released.is_some() && last_release.is_some_and(|r| r >= late),
                 "round {round}: override despite MOT_BAT_VOLT_MAX after the reboot"
             );
-            let n = w.commands;
-            wire.watch(Duration::from_secs(1), |s| w.see(s));
             assert_eq!(
-                w.commands, n,
+                w.commands_during(&wire, Duration::from_secs(1)),
+                0,
                 "round {round}: override despite double compensation"
             );
             let warned = warned.expect("no STATUSTEXT about double compensation");
@@ -301,8 +310,7 @@ fn an_autopilot_reboot_is_noticed_and_its_streams_and_parameters_asked_for_again
         "FIGURES reboot: injected 3, crashes 0, recovery max {:?}",
         recoveries.iter().max().unwrap()
     );
-    stop.send(()).unwrap();
-    rt.block_on(done).unwrap();
+    daemon.stop(&rt);
     ap.stop(&rt);
 }
 
@@ -339,7 +347,7 @@ fn a_serial_device_unplugged_and_plugged_in_again() {
     );
     let gcs = support::Gcs::new();
     let device = format!("serial:{}:921600", cable.link.display());
-    let (stop, done) = fault_rig::start_daemon(
+    let daemon = start_daemon(
         &rt,
         settings(ThrustMode::Rc, vec![device, gcs.endpoint()], TIMEOUT_MS),
     );
@@ -406,8 +414,7 @@ fn a_serial_device_unplugged_and_plugged_in_again() {
         stops.iter().max().unwrap(),
         recoveries.iter().max().unwrap()
     );
-    stop.send(()).unwrap();
-    rt.block_on(done).unwrap();
+    daemon.stop(&rt);
     ap.stop(&rt);
 }
 
@@ -421,8 +428,7 @@ fn only_its_own_vehicle_gets_the_override() {
     use mavlink::dialects::common::{COMMAND_LONG_DATA, MavAutopilot, MavCmd, PARAM_SET_DATA};
     use socpilot::sim::autopilot::ThrottleSource;
     let rt = runtime();
-    let l1 = Listen::bind("udpin:127.0.0.1:0").unwrap();
-    let l2 = Listen::bind("udpin:127.0.0.1:0").unwrap();
+    let (l1, l2) = (support::udpin(), support::udpin());
     let (wire1, wire2) = (
         Wire::new(l1.local_addr().unwrap()),
         Wire::new(l2.local_addr().unwrap()),
@@ -430,7 +436,7 @@ fn only_its_own_vehicle_gets_the_override() {
     let own = Autopilot::start(&rt, l1, copter(1));
     let other = Autopilot::start(&rt, l2, copter(2));
     other.arm_stabilize();
-    let (stop, done) = fault_rig::start_daemon(
+    let daemon = start_daemon(
         &rt,
         settings(
             ThrustMode::Rc,
@@ -554,8 +560,7 @@ fn only_its_own_vehicle_gets_the_override() {
     eprintln!(
         "FIGURES identity: injected {attempts}, crashes 0, overrides for others 0, acks to strangers 0"
     );
-    stop.send(()).unwrap();
-    rt.block_on(done).unwrap();
+    daemon.stop(&rt);
     own.stop(&rt);
     other.stop(&rt);
 }

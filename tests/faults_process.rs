@@ -25,8 +25,11 @@ use std::time::{Duration, Instant};
 use rand::{Rng, SeedableRng};
 use socpilot::link::messages::CopterMode;
 use socpilot::sim::autopilot::{AutopilotConfig, AutopilotCore, AutopilotSensors};
-use socpilot::sim::endpoint::{Endpoint, EndpointConfig, Listen, Plant, PointMass};
+use socpilot::sim::endpoint::{Endpoint, EndpointConfig, Plant, PointMass};
 use socpilot::units::Seconds;
+
+mod support;
+use support::Autopilot;
 
 const SEED: u64 = 7;
 const KILLS: usize = 6;
@@ -142,18 +145,11 @@ fn wait_saved_after(path: &Path, since: f64, within: Duration, what: &str) -> (f
 
 #[test]
 fn sigkill_during_a_flight_loses_no_more_than_half_a_point_of_soc() {
-    let rt = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-        .unwrap();
+    let rt = support::runtime();
     let dir = tempfile::tempdir().unwrap();
     let origin = std::time::Instant::now();
-    let mut addrs = Vec::new();
-    let mut stops = Vec::new();
+    let mut autopilots = Vec::new();
     for _ in 0..2 {
-        let listen = Listen::bind("udpin:127.0.0.1:0").unwrap();
-        addrs.push(listen.local_addr().unwrap());
         let endpoint = Endpoint::new(
             AutopilotCore::new(AutopilotConfig::default()),
             Hover {
@@ -166,18 +162,10 @@ fn sigkill_during_a_flight_loses_no_more_than_half_a_point_of_soc() {
             },
         )
         .unwrap();
-        let (tx, rx) = tokio::sync::oneshot::channel::<()>();
-        rt.spawn(async move {
-            let _ = endpoint
-                .run(listen, async move {
-                    let _ = rx.await;
-                })
-                .await;
-        });
-        stops.push(tx);
+        autopilots.push(Autopilot::spawn(&rt, support::udpin(), endpoint));
     }
-    let (ref_config, ref_state) = write_config(dir.path(), "twin", addrs[0]);
-    let (config, state) = write_config(dir.path(), "killed", addrs[1]);
+    let (ref_config, ref_state) = write_config(dir.path(), "twin", autopilots[0].addr());
+    let (config, state) = write_config(dir.path(), "killed", autopilots[1].addr());
     let ref_log = dir.path().join("twin.log");
     let mut twin = start(&ref_config, &ref_log);
     let mut log = dir.path().join("killed-0.log");
@@ -235,9 +223,7 @@ fn sigkill_during_a_flight_loses_no_more_than_half_a_point_of_soc() {
     std::thread::sleep(Duration::from_secs(2));
     sigterm_and_wait(&mut child, &log);
     sigterm_and_wait(&mut twin, &ref_log);
-    for tx in stops {
-        let _ = tx.send(());
-    }
+    drop(autopilots);
     let (s_killed, at_killed) = soc(&state, "killed, final").unwrap();
     let (s_twin, at_twin) = soc(&ref_state, "twin, final").unwrap();
     let final_diff = s_killed - s_twin;

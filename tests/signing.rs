@@ -12,30 +12,20 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use socpilot::config::{Config, Settings};
+use socpilot::config::Settings;
 use socpilot::control::ThrustMode;
-use socpilot::daemon::config::SensorSource;
 use socpilot::daemon::service::{Observation, Runtime};
 use socpilot::link::endpoint::{Rejected, Signing};
-use socpilot::link::messages::CopterMode;
-use socpilot::sim::autopilot::{AutopilotConfig, AutopilotCore, AutopilotStatus, ThrottleSource};
-use socpilot::sim::endpoint::{Controller, Endpoint, EndpointConfig, Listen, PointMass};
+use socpilot::sim::autopilot::ThrottleSource;
 use tokio::sync::watch;
 
 mod support;
+use support::Autopilot;
 
 const KEY: [u8; 32] = [
     0x3c, 0x91, 0x07, 0xe2, 0x5a, 0x44, 0xb8, 0x19, 0xd0, 0x6f, 0x2b, 0x83, 0x7e, 0x11, 0xc5, 0x9a,
     0x48, 0x02, 0xf7, 0x6d, 0xa1, 0x3e, 0x95, 0x28, 0xbc, 0x57, 0x0e, 0xd4, 0x63, 0x8f, 0x1a, 0xe9,
 ];
-
-fn rt() -> tokio::runtime::Runtime {
-    tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-        .unwrap()
-}
 
 fn key_file(dir: &Path) -> PathBuf {
     use std::os::unix::fs::PermissionsExt;
@@ -45,18 +35,14 @@ fn key_file(dir: &Path) -> PathBuf {
     path
 }
 
-/// The daemon in RC mode, signing with [`KEY`] on link 1, enforcing.
+/// The daemon in RC mode, signing with [`KEY`] on link 1, enforcing, its
+/// state (and signing timestamp) in `dir`.
 fn settings(endpoints: Vec<String>, dir: &Path) -> Settings {
-    let mut s = Config::defaults();
-    s.config.sensor.source = SensorSource::Sim;
-    s.config.mavlink.endpoints = endpoints;
+    let mut s = support::settings(ThrustMode::Rc, endpoints);
     s.config.mavlink.heartbeat_timeout_ms = 1000;
     s.config.mavlink.signing.key_file = Some(key_file(dir));
     s.config.mavlink.signing.link_id = 1;
     s.config.mavlink.signing.enforce = true;
-    s.config.thrust.mode = ThrustMode::Rc;
-    s.config.sampling.rate_hz = 100.0;
-    s.config.estimator.rest_time_s = 0.5;
     s.config.persistence.state_file = Some(dir.join("state.json"));
     s
 }
@@ -71,52 +57,12 @@ fn signing(key: [u8; 32]) -> Signing {
 
 /// The fake autopilot on a bound udpin socket, accepting RC overrides
 /// from system 1, optionally signing.
-struct Autopilot {
-    controller: Controller,
-    status: watch::Receiver<AutopilotStatus>,
-    addr: SocketAddr,
-    _stop: tokio::sync::oneshot::Sender<()>,
-}
-
 fn autopilot(rt: &tokio::runtime::Runtime, signing: Option<Signing>) -> Autopilot {
-    let listen = Listen::bind("udpin:127.0.0.1:0").unwrap();
-    let addr = listen.local_addr().unwrap();
-    let mut cfg = AutopilotConfig::default();
-    cfg.params.sysid_mygcs = 1;
-    let mut endpoint = Endpoint::new(
-        AutopilotCore::new(cfg),
-        PointMass::hexarotor(),
-        EndpointConfig::default(),
-    )
-    .unwrap();
+    let mut endpoint = support::hexarotor(support::copter(1));
     if let Some(s) = signing {
         endpoint = endpoint.with_signing(s);
     }
-    let controller = endpoint.controller();
-    let status = endpoint.status();
-    let (tx, rx) = tokio::sync::oneshot::channel::<()>();
-    rt.spawn(async move {
-        let _ = endpoint
-            .run(listen, async move {
-                let _ = rx.await;
-            })
-            .await;
-    });
-    Autopilot {
-        controller,
-        status,
-        addr,
-        _stop: tx,
-    }
-}
-
-impl Autopilot {
-    fn arm(&self) {
-        self.controller.with_core(|c, now| {
-            c.set_mode(now, CopterMode::Stabilize);
-            let _ = c.arm(now);
-        });
-    }
+    Autopilot::spawn(rt, support::udpin(), endpoint)
 }
 
 /// What the daemon's observer has told so far.
@@ -127,31 +73,26 @@ struct Seen {
     rejected: Vec<Rejected>,
 }
 
+/// The daemon in-process and what its observer has told.
 struct Daemon {
     seen: watch::Receiver<Seen>,
-    task: tokio::task::JoinHandle<()>,
-    stop: Option<tokio::sync::oneshot::Sender<()>>,
+    daemon: support::Daemon,
 }
 
+/// The daemon with `s`, its wall clock `wall_offset_s` off the real one.
 fn daemon(rt: &tokio::runtime::Runtime, s: Settings, wall_offset_s: Option<f64>) -> Daemon {
-    let (obs_tx, mut obs_rx) = tokio::sync::mpsc::unbounded_channel();
-    let (seen_tx, seen) = watch::channel(Seen::default());
-    rt.spawn(async move {
-        while let Some(o) = obs_rx.recv().await {
-            seen_tx.send_modify(|s| match o {
-                Observation::Tick { engaged, .. } => {
-                    s.engaged = engaged;
-                    s.ever_engaged |= engaged;
-                }
-                Observation::LinkRejected { endpoint, rejected } => {
-                    if s.rejected.len() <= endpoint {
-                        s.rejected.resize(endpoint + 1, Rejected::default());
-                    }
-                    s.rejected[endpoint] = rejected;
-                }
-                _ => {}
-            });
+    let (observer, seen) = support::observe(rt, |s: &mut Seen, o| match o {
+        Observation::Tick { engaged, .. } => {
+            s.engaged = engaged;
+            s.ever_engaged |= engaged;
         }
+        Observation::LinkRejected { endpoint, rejected } => {
+            if s.rejected.len() <= endpoint {
+                s.rejected.resize(endpoint + 1, Rejected::default());
+            }
+            s.rejected[endpoint] = rejected;
+        }
+        _ => {}
     });
     let wall_clock = wall_offset_s.map(|off| {
         Arc::new(move || {
@@ -162,27 +103,16 @@ fn daemon(rt: &tokio::runtime::Runtime, s: Settings, wall_offset_s: Option<f64>)
                 + off
         }) as socpilot::link::sign_clock::WallClock
     });
-    let (stop, stop_rx) = tokio::sync::oneshot::channel::<()>();
-    let task = rt.spawn(async move {
-        socpilot::daemon::service::run_in(
-            s,
-            Runtime {
-                observer: Some(obs_tx),
-                wall_clock,
-                ..Default::default()
-            },
-            async move {
-                let _ = stop_rx.await;
-            },
-        )
-        .await
-        .expect("daemon runs");
-    });
-    Daemon {
-        seen,
-        task,
-        stop: Some(stop),
-    }
+    let daemon = support::start_daemon_in(
+        rt,
+        s,
+        Runtime {
+            observer: Some(observer),
+            wall_clock,
+            ..Default::default()
+        },
+    );
+    Daemon { seen, daemon }
 }
 
 impl Daemon {
@@ -215,9 +145,8 @@ impl Daemon {
             .unwrap_or_default()
     }
 
-    fn shutdown(mut self, rt: &tokio::runtime::Runtime) {
-        let _ = self.stop.take().unwrap().send(());
-        rt.block_on(self.task).unwrap();
+    fn shutdown(self, rt: &tokio::runtime::Runtime) {
+        self.daemon.stop(rt);
     }
 }
 
@@ -295,12 +224,12 @@ impl Proxy {
 
 #[test]
 fn a_signed_vehicle_is_flown_and_replayed_frames_are_refused() {
-    let rt = rt();
+    let rt = support::runtime();
     let dir = tempfile::tempdir().unwrap();
     let ap = autopilot(&rt, Some(signing(KEY)));
-    let proxy = Proxy::start(ap.addr);
+    let proxy = Proxy::start(ap.addr());
     let mut d = daemon(&rt, settings(vec![proxy.endpoint()], dir.path()), None);
-    ap.arm();
+    ap.arm_stabilize();
     d.wait(&rt, "the override", Duration::from_secs(10), |s| s.engaged);
     // The autopilot flies on socpilot's signed RC override.
     let mut status = ap.status.clone();
@@ -384,17 +313,14 @@ fn a_signed_vehicle_is_flown_and_replayed_frames_are_refused() {
 /// An autopilot the daemon cannot verify: no heartbeat is heard, so no
 /// override, however long it heartbeats armed.
 fn unheard_autopilot(ap_signing: Option<Signing>, count: fn(&Rejected) -> u64) {
-    let rt = rt();
+    let rt = support::runtime();
     let dir = tempfile::tempdir().unwrap();
     let ap = autopilot(&rt, ap_signing);
-    ap.arm();
+    ap.arm_stabilize();
     let gcs = support::Gcs::new();
     let mut d = daemon(
         &rt,
-        settings(
-            vec![format!("udpout:{}", ap.addr), gcs.endpoint()],
-            dir.path(),
-        ),
+        settings(vec![ap.endpoint(), gcs.endpoint()], dir.path()),
         None,
     );
     // Armed heartbeats arrive at 1 Hz among 10 Hz telemetry: wait for a
@@ -451,7 +377,7 @@ fn timestamps(gcs: &support::Gcs, n: usize) -> Vec<u64> {
 
 #[test]
 fn signature_timestamps_never_go_back_across_kills_and_clock_steps() {
-    let rt = rt();
+    let rt = support::runtime();
     let dir = tempfile::tempdir().unwrap();
     let mut last = 0;
     // Real time; then an hour back (NTP step); then 1970 (no RTC, no NTP).
@@ -467,8 +393,7 @@ fn signature_timestamps_never_go_back_across_kills_and_clock_steps() {
         assert!(ts[0] > last, "run {run} starts at {} <= {last}", ts[0]);
         last = *ts.last().unwrap();
         // Killed: no shutdown step at all.
-        d.task.abort();
-        let _ = rt.block_on(d.task);
+        d.daemon.kill(&rt);
     }
     let stored =
         socpilot::link::sign_clock::load_reservation(&dir.path().join("signing-timestamp"))

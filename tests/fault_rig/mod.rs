@@ -1,9 +1,11 @@
-//! What the fault-injection tests share: the in-process daemon's settings,
-//! fake autopilots that can be stopped and started again on the same port,
-//! a UDP wire between the daemon and its autopilot that timestamps every
-//! frame crossing it (so the tests measure from the autopilot's last
-//! heartbeat, not from a guess) and can inject traffic as if it came from
-//! the autopilot's address, and the process's resident memory.
+//! What the fault-injection tests share beyond [`crate::support`]'s rig
+//! (whose fake autopilots can be stopped and started again on the same
+//! port): the daemon's settings with a heartbeat timeout, a UDP wire
+//! between the daemon and its autopilot that timestamps every frame
+//! crossing it (so the tests measure from the autopilot's last heartbeat,
+//! not from a guess) and can inject traffic as if it came from the
+//! autopilot's address, a serial cable that can be unplugged, and the
+//! process's resident memory.
 
 #![allow(dead_code)]
 
@@ -14,128 +16,15 @@ use std::time::{Duration, Instant};
 
 use mavlink::MavHeader;
 use mavlink::dialects::common::MavMessage;
-use socpilot::config::{Config, Settings};
+use socpilot::config::Settings;
 use socpilot::control::ThrustMode;
-use socpilot::daemon::config::SensorSource;
-use socpilot::sim::autopilot::{AutopilotConfig, AutopilotCore, AutopilotStatus};
-use socpilot::sim::endpoint::{Controller, Endpoint, EndpointConfig, Listen, PointMass};
 
-/// The daemon's settings for a fault test: the simulated sensor at 100 Hz,
-/// `mode`, `endpoints`, no state file, and the heartbeat timeout given.
+/// The daemon's settings for a fault test: [`settings`](crate::support::settings)
+/// with the heartbeat timeout given.
 pub fn settings(mode: ThrustMode, endpoints: Vec<String>, heartbeat_timeout_ms: u64) -> Settings {
-    let mut s = Config::defaults();
-    s.config.sensor.source = SensorSource::Sim;
-    s.config.mavlink.endpoints = endpoints;
+    let mut s = crate::support::settings(mode, endpoints);
     s.config.mavlink.heartbeat_timeout_ms = heartbeat_timeout_ms;
-    s.config.thrust.mode = mode;
-    s.config.sampling.rate_hz = 100.0;
-    s.config.estimator.rest_time_s = 0.5;
-    s.config.persistence.state_file = None;
     s
-}
-
-/// A multi-threaded runtime for the daemon and the fake autopilots.
-pub fn runtime() -> tokio::runtime::Runtime {
-    tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-        .unwrap()
-}
-
-/// The daemon, in-process, until the returned sender fires.
-pub fn start_daemon(
-    rt: &tokio::runtime::Runtime,
-    s: Settings,
-) -> (
-    tokio::sync::oneshot::Sender<()>,
-    tokio::task::JoinHandle<()>,
-) {
-    let (tx, rx) = tokio::sync::oneshot::channel::<()>();
-    let handle = rt.spawn(async move {
-        socpilot::daemon::service::run(s, async move {
-            let _ = rx.await;
-        })
-        .await
-        .expect("daemon runs");
-    });
-    (tx, handle)
-}
-
-/// One running fake autopilot.
-pub struct Autopilot {
-    pub controller: Controller,
-    pub status: tokio::sync::watch::Receiver<AutopilotStatus>,
-    stop: Option<tokio::sync::oneshot::Sender<()>>,
-    done: Option<tokio::task::JoinHandle<()>>,
-}
-
-impl Autopilot {
-    /// A fresh autopilot (booting now) with `cfg` on `listen`.
-    pub fn start(rt: &tokio::runtime::Runtime, listen: Listen, cfg: AutopilotConfig) -> Self {
-        let endpoint = Endpoint::new(
-            AutopilotCore::new(cfg),
-            PointMass::hexarotor(),
-            EndpointConfig::default(),
-        )
-        .unwrap();
-        let controller = endpoint.controller();
-        let status = endpoint.status();
-        let (tx, rx) = tokio::sync::oneshot::channel::<()>();
-        let done = rt.spawn(async move {
-            let _ = endpoint
-                .run(listen, async move {
-                    let _ = rx.await;
-                })
-                .await;
-        });
-        Self {
-            controller,
-            status,
-            stop: Some(tx),
-            done: Some(done),
-        }
-    }
-
-    /// Arms it in STABILIZE (the RC override's mode).
-    pub fn arm_stabilize(&self) {
-        self.controller.with_core(|c, now| {
-            c.set_mode(now, socpilot::link::messages::CopterMode::Stabilize);
-            c.arm(now).expect("arms");
-        });
-    }
-
-    /// Stops it and waits until its task (and so its socket) is gone.
-    pub fn stop(mut self, rt: &tokio::runtime::Runtime) {
-        if let Some(tx) = self.stop.take() {
-            let _ = tx.send(());
-        }
-        if let Some(done) = self.done.take() {
-            rt.block_on(done).unwrap();
-        }
-    }
-}
-
-impl Drop for Autopilot {
-    fn drop(&mut self) {
-        if let Some(tx) = self.stop.take() {
-            let _ = tx.send(());
-        }
-    }
-}
-
-/// An ArduCopter-like autopilot of system `sysid` that takes RC overrides
-/// from system 1 (the companion).
-pub fn copter(sysid: u8) -> AutopilotConfig {
-    let mut c = AutopilotConfig {
-        identity: socpilot::link::ids::Identity::new(
-            socpilot::link::ids::SystemId(sysid),
-            socpilot::link::ids::ComponentId::AUTOPILOT,
-        ),
-        ..AutopilotConfig::default()
-    };
-    c.params.sysid_mygcs = 1;
-    c
 }
 
 /// A frame seen crossing the [`Wire`].
@@ -280,16 +169,6 @@ impl Injector {
         mavlink::write_v2_msg(&mut buf, header, msg).unwrap();
         let _ = self.socket.send_to(&buf, self.daemon);
     }
-}
-
-/// Whether `m` is an RC override commanding the throttle (channel 3).
-pub fn overriding(m: &MavMessage) -> bool {
-    matches!(m, MavMessage::RC_CHANNELS_OVERRIDE(o) if o.chan3_raw != 0 && o.chan3_raw != u16::MAX)
-}
-
-/// Whether `m` releases the throttle channel.
-pub fn releasing(m: &MavMessage) -> bool {
-    matches!(m, MavMessage::RC_CHANNELS_OVERRIDE(o) if o.chan3_raw == 0)
 }
 
 /// This process's resident set size, kB (VmRSS in /proc/self/status).

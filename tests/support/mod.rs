@@ -1,13 +1,21 @@
 //! What several integration tests need: a ground station that reads the
-//! daemon's MAVLink frames from a bound loopback socket.
+//! daemon's MAVLink frames from a bound loopback socket, pseudo-terminals
+//! for serial links, and the rig of the in-process daemon against the fake
+//! autopilot on a tokio runtime (settings, [`Autopilot`], [`Daemon`]) with
+//! the predicates on what the daemon sends.
 
 #![allow(dead_code)]
 
-use std::net::UdpSocket;
+use std::net::{SocketAddr, UdpSocket};
 use std::time::{Duration, Instant};
 
 use mavlink::MavHeader;
 use mavlink::dialects::common::MavMessage;
+use socpilot::config::{Config, Settings};
+use socpilot::control::ThrustMode;
+use socpilot::daemon::config::SensorSource;
+use socpilot::sim::autopilot::{AutopilotConfig, AutopilotCore, AutopilotStatus};
+use socpilot::sim::endpoint::{Controller, Endpoint, EndpointConfig, Listen, Plant, PointMass};
 
 /// A bound UDP socket on 127.0.0.1, port 0.
 pub struct Gcs {
@@ -127,4 +135,219 @@ impl NullModem {
             _slaves: [sa, sb],
         }
     }
+}
+
+/// The daemon's settings for an in-process test: the simulated sensor at
+/// 100 Hz, SOC known after a 0.5 s rest (the defaults would make tests
+/// wait), `mode`, `endpoints`, and no state file.
+pub fn settings(mode: ThrustMode, endpoints: Vec<String>) -> Settings {
+    let mut s = Config::defaults();
+    s.config.sensor.source = SensorSource::Sim;
+    s.config.mavlink.endpoints = endpoints;
+    s.config.thrust.mode = mode;
+    s.config.sampling.rate_hz = 100.0;
+    s.config.estimator.rest_time_s = 0.5;
+    s.config.persistence.state_file = None;
+    s
+}
+
+/// A multi-threaded runtime (two workers, as the machine has two cores) for
+/// the daemon and the fake autopilots.
+pub fn runtime() -> tokio::runtime::Runtime {
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap()
+}
+
+/// The daemon running in-process on a test's runtime. Dropping it stops it
+/// without waiting (its shutdown sender goes).
+pub struct Daemon {
+    stop: tokio::sync::oneshot::Sender<()>,
+    done: tokio::task::JoinHandle<()>,
+}
+
+/// The daemon with `s`, in-process on `rt`.
+pub fn start_daemon(rt: &tokio::runtime::Runtime, s: Settings) -> Daemon {
+    start_daemon_in(rt, s, socpilot::daemon::service::Runtime::default())
+}
+
+/// As [`start_daemon`], on `runtime`'s clock, chip and observer.
+pub fn start_daemon_in(
+    rt: &tokio::runtime::Runtime,
+    s: Settings,
+    runtime: socpilot::daemon::service::Runtime,
+) -> Daemon {
+    let (stop, rx) = tokio::sync::oneshot::channel::<()>();
+    let done = rt.spawn(async move {
+        socpilot::daemon::service::run_in(s, runtime, async move {
+            let _ = rx.await;
+        })
+        .await
+        .expect("daemon runs");
+    });
+    Daemon { stop, done }
+}
+
+impl Daemon {
+    /// Shuts it down and waits until it has finished (its state saved);
+    /// panics if it had stopped before or failed.
+    pub fn stop(self, rt: &tokio::runtime::Runtime) {
+        self.stop.send(()).unwrap();
+        rt.block_on(self.done).unwrap();
+    }
+
+    /// Aborts it without any shutdown step, as SIGKILL would, and waits
+    /// until its task is gone.
+    pub fn kill(self, rt: &tokio::runtime::Runtime) {
+        self.done.abort();
+        let _ = rt.block_on(self.done);
+    }
+}
+
+/// A udpin listener on a free loopback port, for a fake autopilot.
+pub fn udpin() -> Listen {
+    Listen::bind("udpin:127.0.0.1:0").unwrap()
+}
+
+/// The fake autopilot with `cfg` flying the hexarotor point mass, with the
+/// default endpoint settings.
+pub fn hexarotor(cfg: AutopilotConfig) -> Endpoint<PointMass> {
+    Endpoint::new(
+        AutopilotCore::new(cfg),
+        PointMass::hexarotor(),
+        EndpointConfig::default(),
+    )
+    .unwrap()
+}
+
+/// An ArduCopter-like autopilot of system `sysid` that takes RC overrides
+/// from system 1 (the companion).
+pub fn copter(sysid: u8) -> AutopilotConfig {
+    let mut c = AutopilotConfig {
+        identity: socpilot::link::ids::Identity::new(
+            socpilot::link::ids::SystemId(sysid),
+            socpilot::link::ids::ComponentId::AUTOPILOT,
+        ),
+        ..AutopilotConfig::default()
+    };
+    c.params.sysid_mygcs = 1;
+    c
+}
+
+/// One running fake autopilot; it stops when dropped (without waiting).
+pub struct Autopilot {
+    pub controller: Controller,
+    pub status: tokio::sync::watch::Receiver<AutopilotStatus>,
+    addr: Option<SocketAddr>,
+    stop: Option<tokio::sync::oneshot::Sender<()>>,
+    done: Option<tokio::task::JoinHandle<()>>,
+}
+
+impl Autopilot {
+    /// A fresh autopilot (booting now) with `cfg` on `listen`, flying the
+    /// hexarotor point mass.
+    pub fn start(rt: &tokio::runtime::Runtime, listen: Listen, cfg: AutopilotConfig) -> Self {
+        Self::spawn(rt, listen, hexarotor(cfg))
+    }
+
+    /// `endpoint` (any plant, signing or clock origin) run on `listen`.
+    pub fn spawn<P: Plant + 'static>(
+        rt: &tokio::runtime::Runtime,
+        listen: Listen,
+        endpoint: Endpoint<P>,
+    ) -> Self {
+        let addr = listen.local_addr();
+        let controller = endpoint.controller();
+        let status = endpoint.status();
+        let (tx, rx) = tokio::sync::oneshot::channel::<()>();
+        let done = rt.spawn(async move {
+            let _ = endpoint
+                .run(listen, async move {
+                    let _ = rx.await;
+                })
+                .await;
+        });
+        Self {
+            controller,
+            status,
+            addr,
+            stop: Some(tx),
+            done: Some(done),
+        }
+    }
+
+    /// Its socket's address (it must listen on a UDP socket).
+    pub fn addr(&self) -> SocketAddr {
+        self.addr.expect("an autopilot on a UDP socket")
+    }
+
+    /// The daemon's endpoint string for it.
+    pub fn endpoint(&self) -> String {
+        format!("udpout:{}", self.addr())
+    }
+
+    /// Arms it in STABILIZE (the RC override's mode).
+    pub fn arm_stabilize(&self) {
+        self.controller.with_core(|c, now| {
+            c.set_mode(now, socpilot::link::messages::CopterMode::Stabilize);
+            c.arm(now).expect("arms");
+        });
+    }
+
+    /// Stops it and waits until its task (and so its socket) is gone.
+    pub fn stop(mut self, rt: &tokio::runtime::Runtime) {
+        if let Some(tx) = self.stop.take() {
+            let _ = tx.send(());
+        }
+        if let Some(done) = self.done.take() {
+            rt.block_on(done).unwrap();
+        }
+    }
+}
+
+impl Drop for Autopilot {
+    fn drop(&mut self) {
+        if let Some(tx) = self.stop.take() {
+            let _ = tx.send(());
+        }
+    }
+}
+
+/// Whether `m` is an RC override commanding the throttle (channel 3).
+pub fn overriding(m: &MavMessage) -> bool {
+    matches!(m, MavMessage::RC_CHANNELS_OVERRIDE(o) if o.chan3_raw != 0 && o.chan3_raw != u16::MAX)
+}
+
+/// Whether `m` releases the throttle channel.
+pub fn releasing(m: &MavMessage) -> bool {
+    matches!(m, MavMessage::RC_CHANNELS_OVERRIDE(o) if o.chan3_raw == 0)
+}
+
+/// Whether `m` is a STATUSTEXT whose text contains `what`.
+pub fn says(m: &MavMessage, what: &str) -> bool {
+    matches!(m, MavMessage::STATUSTEXT(t) if String::from_utf8_lossy(&t.text.to_vec()).contains(what))
+}
+
+/// An observer for the daemon ([`Runtime::observer`]) and what it has
+/// told so far: every observation folded into an `S` by `update` on `rt`,
+/// so that tests wait on the state (`wait_for`) rather than sleep.
+///
+/// [`Runtime::observer`]: socpilot::daemon::service::Runtime::observer
+pub fn observe<S: Default + Send + Sync + 'static>(
+    rt: &tokio::runtime::Runtime,
+    mut update: impl FnMut(&mut S, socpilot::daemon::service::Observation) + Send + 'static,
+) -> (
+    tokio::sync::mpsc::UnboundedSender<socpilot::daemon::service::Observation>,
+    tokio::sync::watch::Receiver<S>,
+) {
+    let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel();
+    let (state_tx, state) = tokio::sync::watch::channel(S::default());
+    rt.spawn(async move {
+        while let Some(o) = rx.recv().await {
+            state_tx.send_modify(|s| update(s, o));
+        }
+    });
+    (tx, state)
 }
