@@ -69,9 +69,8 @@ impl Rig {
 }
 
 /// After a disarm the daemon must hand the throttle back and keep off it:
-/// a release within 2 s, then not one override for 500 ms (a command on a
-/// stale "armed" would fly a vehicle on the ground). `how` names the link
-/// the disarm came over.
+/// a release within 2 s, then not one override for 500 ms (none may follow
+/// on a stale "armed"). `how` names the link the disarm came over.
 fn assert_released_after_disarm(gcs: &Gcs, how: &str) {
     let released = gcs.wait_for(Duration::from_secs(2), |_, m| releasing(m));
     assert!(released.is_some(), "no release after the disarm {how}");
