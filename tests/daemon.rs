@@ -448,6 +448,68 @@ fn a_dead_sensor_stops_the_override_and_it_comes_back() {
     daemon.stop(&rig.runtime);
 }
 
+/// A device holding SCL low blocks the sampler inside its I2C transfer for
+/// a whole driver timeout, so no sample, good or bad, reaches the service:
+/// only the service's own staleness check can stop the override, and it
+/// must within the same bound as for a dead sensor.
+#[test]
+fn a_hung_i2c_bus_stops_the_override_while_the_sampler_is_still_blocked() {
+    use socpilot::sim::ad7997::Fault;
+    let rig = autopilot(|c| c.params.sysid_mygcs = 1);
+    let gcs = Gcs::new();
+    let s = rig.settings(ThrustMode::Rc, &gcs);
+    let (chip, control) = chip(&s);
+    let daemon = support::start_daemon_in(
+        &rig.runtime,
+        s,
+        socpilot::daemon::service::Runtime {
+            sim_chip: Some(chip),
+            ephemeral: true,
+            ..Default::default()
+        },
+    );
+    rig.ap.arm_stabilize();
+    assert!(
+        gcs.wait_for(Duration::from_secs(5), |_, m| overriding(m))
+            .is_some(),
+        "no override on a healthy sensor"
+    );
+    // Each transfer now blocks for 1.5 s before it fails.
+    let hang = Duration::from_millis(1500);
+    control.inject(
+        Fault::Hang {
+            wall_ms: hang.as_millis() as u32,
+        },
+        None,
+    );
+    let hung_at = Instant::now();
+    let mut last_command = hung_at;
+    let release = gcs.wait_for(Duration::from_secs(2), |_, m| {
+        if overriding(m) {
+            last_command = Instant::now();
+        }
+        releasing(m)
+    });
+    assert!(release.is_some(), "the RC channel was not released");
+    let released_after = hung_at.elapsed();
+    let stopped_after = last_command.duration_since(hung_at);
+    eprintln!("last command {stopped_after:?}, release {released_after:?} after the bus hung");
+    assert!(
+        released_after < hang,
+        "released only after {released_after:?}: the first failed transfer did it, not the staleness check"
+    );
+    assert!(
+        stopped_after <= Duration::from_millis(200),
+        "commands went on {stopped_after:?} after the bus hung"
+    );
+    // The bus frees itself: the sampler's next transfer works and the
+    // override resumes.
+    control.clear_faults();
+    let back = gcs.wait_for(Duration::from_secs(10), |_, m| overriding(m));
+    assert!(back.is_some(), "no override after the bus came back");
+    daemon.stop(&rig.runtime);
+}
+
 #[test]
 fn the_override_reaches_the_autopilot_over_a_serial_cable() {
     use socpilot::sim::autopilot::ThrottleSource;

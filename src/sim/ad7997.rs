@@ -134,6 +134,11 @@ pub enum Fault {
     /// The chip loses power once and comes back with its power-up
     /// registers (one transaction's worth; the count is ignored).
     PowerCycle,
+    /// A device holds SCL low: each transfer blocks the calling thread for
+    /// `wall_ms` of wall time, whatever the chip's clock, then fails with a
+    /// bus error, as a Linux I2C driver does at its timeout (ETIMEDOUT).
+    /// For tests at wall speed.
+    Hang { wall_ms: u32 },
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -491,6 +496,15 @@ impl<C: Clock> I2c for SimAd7997<C> {
         if faults.iter().any(|f| f.fault == Fault::BusError) {
             return Err(ErrorKind::Bus);
         }
+        if let Some(wall_ms) = faults.iter().find_map(|f| match f.fault {
+            Fault::Hang { wall_ms } => Some(wall_ms),
+            _ => None,
+        }) {
+            // Not under the lock: the test clears the fault meanwhile.
+            drop(guard);
+            std::thread::sleep(std::time::Duration::from_millis(u64::from(wall_ms)));
+            return Err(ErrorKind::Bus);
+        }
         let truth = s.pack.advance_to(self.clock.now());
         s.last_truth = Some(truth);
         let mut read_index = 0usize;
@@ -578,6 +592,19 @@ mod tests {
             c.write(0x22, &[0x00]),
             Err(ErrorKind::NoAcknowledge(_))
         ));
+    }
+
+    #[test]
+    fn a_hung_bus_blocks_the_caller_then_times_out_with_a_bus_error() {
+        let (mut c, ctl, clock) = chip(&quiet());
+        ctl.inject(Fault::Hang { wall_ms: 30 }, Some(1));
+        let t0 = std::time::Instant::now();
+        let mut b = [0u8; 2];
+        assert_eq!(c.write_read(0x21, &[0x02], &mut b), Err(ErrorKind::Bus));
+        assert!(t0.elapsed() >= std::time::Duration::from_millis(30));
+        assert_eq!(clock.now(), Seconds(0.0), "wall time, not the chip's clock");
+        // One transaction's worth: the next one answers.
+        c.write_read(0x21, &[0x02], &mut b).unwrap();
     }
 
     #[test]
