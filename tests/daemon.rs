@@ -370,9 +370,10 @@ fn chip(
     SimAd7997::new(&s.config.adc, chain, pack, clock, 1)
 }
 
-#[test]
-fn a_dead_sensor_stops_the_override_and_it_comes_back() {
-    use socpilot::sim::ad7997::Fault;
+/// The daemon in RC mode on a simulated chip of the test's own, the
+/// autopilot armed and the override flowing: where the sensor-fault tests
+/// start from. Returns the chip's fault control too.
+fn overriding_on_a_sim_chip() -> (Rig, Gcs, support::Daemon, socpilot::sim::ad7997::SimControl) {
     let rig = autopilot(|c| c.params.sysid_mygcs = 1);
     let gcs = Gcs::new();
     let s = rig.settings(ThrustMode::Rc, &gcs);
@@ -392,11 +393,14 @@ fn a_dead_sensor_stops_the_override_and_it_comes_back() {
             .is_some(),
         "no override on a healthy sensor"
     );
-    // The chip stops answering: the data turn stale 100 ms after the last
-    // good sample, and the override must stop within 100 ms of that.
-    control.inject(Fault::NoAcknowledge, None);
-    let failed_at = Instant::now();
-    let mut last_command = failed_at;
+    (rig, gcs, daemon, control)
+}
+
+/// Waits (2 s at most) for the RC channel's release after a fault at
+/// `fault_at`: how long after it the last override command and the
+/// release came.
+fn release_after(gcs: &Gcs, fault_at: Instant) -> (Duration, Duration) {
+    let mut last_command = fault_at;
     let release = gcs.wait_for(Duration::from_secs(2), |_, m| {
         if overriding(m) {
             last_command = Instant::now();
@@ -404,8 +408,17 @@ fn a_dead_sensor_stops_the_override_and_it_comes_back() {
         releasing(m)
     });
     assert!(release.is_some(), "the RC channel was not released");
-    let released_after = failed_at.elapsed();
-    let stopped_after = last_command.duration_since(failed_at);
+    (last_command.duration_since(fault_at), fault_at.elapsed())
+}
+
+#[test]
+fn a_dead_sensor_stops_the_override_and_it_comes_back() {
+    use socpilot::sim::ad7997::Fault;
+    let (rig, gcs, daemon, control) = overriding_on_a_sim_chip();
+    // The chip stops answering: the data turn stale 100 ms after the last
+    // good sample, and the override must stop within 100 ms of that.
+    control.inject(Fault::NoAcknowledge, None);
+    let (stopped_after, released_after) = release_after(&gcs, Instant::now());
     eprintln!("last command {stopped_after:?}, release {released_after:?} after the sensor died");
     assert!(
         stopped_after <= Duration::from_millis(200),
@@ -455,25 +468,7 @@ fn a_dead_sensor_stops_the_override_and_it_comes_back() {
 #[test]
 fn a_hung_i2c_bus_stops_the_override_while_the_sampler_is_still_blocked() {
     use socpilot::sim::ad7997::Fault;
-    let rig = autopilot(|c| c.params.sysid_mygcs = 1);
-    let gcs = Gcs::new();
-    let s = rig.settings(ThrustMode::Rc, &gcs);
-    let (chip, control) = chip(&s);
-    let daemon = support::start_daemon_in(
-        &rig.runtime,
-        s,
-        socpilot::daemon::service::Runtime {
-            sim_chip: Some(chip),
-            ephemeral: true,
-            ..Default::default()
-        },
-    );
-    rig.ap.arm_stabilize();
-    assert!(
-        gcs.wait_for(Duration::from_secs(5), |_, m| overriding(m))
-            .is_some(),
-        "no override on a healthy sensor"
-    );
+    let (rig, gcs, daemon, control) = overriding_on_a_sim_chip();
     // Each transfer now blocks for 1.5 s before it fails.
     let hang = Duration::from_millis(1500);
     control.inject(
@@ -482,17 +477,7 @@ fn a_hung_i2c_bus_stops_the_override_while_the_sampler_is_still_blocked() {
         },
         None,
     );
-    let hung_at = Instant::now();
-    let mut last_command = hung_at;
-    let release = gcs.wait_for(Duration::from_secs(2), |_, m| {
-        if overriding(m) {
-            last_command = Instant::now();
-        }
-        releasing(m)
-    });
-    assert!(release.is_some(), "the RC channel was not released");
-    let released_after = hung_at.elapsed();
-    let stopped_after = last_command.duration_since(hung_at);
+    let (stopped_after, released_after) = release_after(&gcs, Instant::now());
     eprintln!("last command {stopped_after:?}, release {released_after:?} after the bus hung");
     assert!(
         released_after < hang,
