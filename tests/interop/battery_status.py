@@ -15,7 +15,6 @@ import os
 
 os.environ["MAVLINK20"] = "1"
 
-import signal  # noqa: E402
 import socket  # noqa: E402
 import subprocess  # noqa: E402
 import sys  # noqa: E402
@@ -25,17 +24,11 @@ import time  # noqa: E402
 from pymavlink import mavutil  # noqa: E402,F401  (MAVLINK20 must be set first)
 from pymavlink.dialects.v20 import common as mav  # noqa: E402
 
+from checks import check, summary, stop  # noqa: E402
+
 BATTERY = 180
 ONBOARD = 191
 WAIT_S = 20.0
-
-results = []
-
-
-def check(name, ok, detail):
-    results.append(ok)
-    print(f"{'PASS' if ok else 'FAIL'} {name}: {detail}")
-
 
 def main():
     if len(sys.argv) != 2:
@@ -88,12 +81,7 @@ def main():
         check_battery_status(status)
     check("SIGTERM", code == 0, f"exit code {code} (want 0 within 5 s)")
 
-    failed = results.count(False)
-    print(f"{len(results) - failed} passed, {failed} failed")
-    if failed:
-        print("--- daemon log ---")
-        print(daemon_log)
-    return 1 if failed else 0
+    return summary(log=daemon_log)
 
 
 def receive(sock, proc):
@@ -132,17 +120,6 @@ def name_of(msg):
     if isinstance(name, bytes):
         name = name.decode("ascii", "replace")
     return name.rstrip("\x00")
-
-
-def stop(proc):
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGTERM)
-    try:
-        return proc.wait(timeout=5)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait()
-        return None
 
 
 def check_heartbeat(name, hb, mav_type):

@@ -28,19 +28,13 @@ import threading  # noqa: E402
 from pymavlink import mavutil  # noqa: E402,F401  (MAVLINK20 must be set first)
 from pymavlink.dialects.v20 import common as mav  # noqa: E402
 
+from checks import check, summary  # noqa: E402
+
 SYSTEM = 42
 BATTERY = 180
 ONBOARD = 191
 WAIT_S = 20.0
 NO_CELL = 65535
-
-results = []
-
-
-def check(name, ok, detail):
-    results.append(ok)
-    print(f"{'PASS' if ok else 'FAIL'} {name}: {detail}")
-
 
 def close(a, b):
     return a is not None and b is not None and abs(a - b) < 1e-9
@@ -223,9 +217,7 @@ def main():
     times = [o.get("time_s", -1) for o in objects]
     check("time_s", times == sorted(times) and all(t >= 0 for t in times), f"{times} (non-decreasing)")
 
-    failed = results.count(False)
-    print(f"{len(results) - failed} passed, {failed} failed")
-    return 1 if failed else 0
+    return summary()
 
 
 if __name__ == "__main__":

@@ -25,7 +25,6 @@ import os
 os.environ["MAVLINK20"] = "1"
 
 import re  # noqa: E402
-import signal  # noqa: E402
 import subprocess  # noqa: E402
 import sys  # noqa: E402
 import tempfile  # noqa: E402
@@ -34,6 +33,8 @@ import time  # noqa: E402
 from pymavlink import mavutil  # noqa: E402  (MAVLINK20 must be set first)
 from pymavlink.dialects.v20 import common as mav  # noqa: E402
 
+from checks import check, summary, stop  # noqa: E402
+
 KEY = bytes(range(0x40, 0x60))
 OTHER_KEY = bytes(range(0x41, 0x61))
 LINK_ID = 3
@@ -41,14 +42,6 @@ GCS = 255
 BATTERY = 180
 BATTERY_INFO = 372
 QUIET_S = 0.8
-
-results = []
-
-
-def check(name, ok, detail):
-    results.append(ok)
-    print(f"{'PASS' if ok else 'FAIL'} {name}: {detail}")
-
 
 def write_config(tmp, port, key_mode):
     key = os.path.join(tmp, "signing.key")
@@ -149,12 +142,7 @@ def main():
     tmp.cleanup()
     conn.close()
 
-    failed = results.count(False)
-    print(f"{len(results) - failed} passed, {failed} failed in {time.monotonic() - started:.1f} s")
-    if failed:
-        print("--- daemon log ---")
-        print(daemon_log)
-    return 1 if failed else 0
+    return summary(f" in {time.monotonic() - started:.1f} s", log=daemon_log)
 
 
 def exercise(conn):
@@ -199,17 +187,6 @@ def exercise(conn):
         conn.write(data)
         ack = answer(conn, QUIET_S)
         check(f"{name} COMMAND_LONG ignored", ack is None, f"ack {ack}")
-
-
-def stop(proc):
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGTERM)
-    try:
-        return proc.wait(timeout=5)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait()
-        return None
 
 
 if __name__ == "__main__":
