@@ -422,7 +422,7 @@ async fn stop_signal() {
 
 /// Writes `text` to standard output. A closed pipe (`socpilot … | head`)
 /// ends the command quietly instead of panicking as `print!` would.
-fn emit(text: &str) -> ExitCode {
+pub(crate) fn emit(text: &str) -> ExitCode {
     let mut out = std::io::stdout().lock();
     match out.write_all(text.as_bytes()).and_then(|()| out.flush()) {
         Ok(()) => ExitCode::SUCCESS,

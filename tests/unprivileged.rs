@@ -133,6 +133,11 @@ fn stop(mut child: Child) -> (Option<i32>, String) {
         std::thread::sleep(Duration::from_millis(20));
     }
     let status = child.wait().unwrap();
+    (status.code(), stderr_of(&mut child))
+}
+
+/// Everything the (exited) child wrote to its piped standard error.
+fn stderr_of(child: &mut std::process::Child) -> String {
     let mut log = String::new();
     child
         .stderr
@@ -140,7 +145,7 @@ fn stop(mut child: Child) -> (Option<i32>, String) {
         .unwrap()
         .read_to_string(&mut log)
         .unwrap();
-    (status.code(), log)
+    log
 }
 
 /// `Uid:`/`Gid:` lines and the capability sets of a running process.
@@ -354,13 +359,7 @@ fn an_unwritable_state_directory_is_refused_clearly() {
         }
         std::thread::sleep(Duration::from_millis(10));
     };
-    let mut log = String::new();
-    child
-        .stderr
-        .take()
-        .unwrap()
-        .read_to_string(&mut log)
-        .unwrap();
+    let log = stderr_of(&mut child);
     let status = status.expect("the daemon should refuse to start, not keep running");
     assert_eq!(status.code(), Some(73), "{log}");
     assert!(

@@ -3,7 +3,6 @@
 //! the output files are renamed into place only when all succeeded.
 
 use std::fmt::Write as _;
-use std::io::Write as _;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
@@ -185,17 +184,7 @@ pub fn run_plot(args: &PlotArgs) -> ExitCode {
 
 fn finish(what: &str, result: Result<String, CalibrateError>) -> ExitCode {
     match result {
-        Ok(text) => {
-            let mut out = std::io::stdout().lock();
-            match out.write_all(text.as_bytes()).and_then(|()| out.flush()) {
-                Ok(()) => ExitCode::SUCCESS,
-                Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => ExitCode::SUCCESS,
-                Err(e) => {
-                    eprintln!("socpilot: cannot write to standard output: {e}");
-                    ExitCode::FAILURE
-                }
-            }
-        }
+        Ok(text) => crate::cli::emit(&text),
         Err(e) => {
             eprintln!("socpilot: {what}: {e}");
             ExitCode::from(e.exit_code())

@@ -169,12 +169,18 @@ pub struct Request<'a> {
 
 /// Reads `path` (see [`read`]).
 pub fn read_path(path: &Path, request: &Request<'_>) -> Result<Columns, LogError> {
+    let (file, shown) = open(path)?;
+    read(file, &shown, request)
+}
+
+/// `path` opened for reading, and its name as errors show it.
+pub fn open(path: &Path) -> Result<(std::io::BufReader<std::fs::File>, String), LogError> {
     let shown = path.display().to_string();
     let file = std::fs::File::open(path).map_err(|error| LogError::Unreadable {
         path: shown.clone(),
         error,
     })?;
-    read(std::io::BufReader::new(file), &shown, request)
+    Ok((std::io::BufReader::new(file), shown))
 }
 
 /// Reads the requested columns of CSV text from `reader`; `path` names the

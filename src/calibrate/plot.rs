@@ -504,12 +504,8 @@ pub struct LogPlot {
 /// Reads a sim or monitor CSV for plotting: the time column, every known
 /// numeric column it has, and `extra` columns (each in its own panel).
 pub fn read_log(path: &Path, extra: &[String]) -> Result<Columns, LogError> {
-    let shown = path.display().to_string();
-    let file = std::fs::File::open(path).map_err(|error| LogError::Unreadable {
-        path: shown.clone(),
-        error,
-    })?;
-    read_log_from(std::io::BufReader::new(file), &shown, extra)
+    let (file, shown) = log::open(path)?;
+    read_log_from(file, &shown, extra)
 }
 
 /// As [`read_log`], from any reader (`path` names it in errors).
