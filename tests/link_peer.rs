@@ -10,6 +10,31 @@ use mavlink::dialects::common::{HEARTBEAT_DATA, MavMessage};
 use socpilot::link::endpoint::{EndpointId, EndpointSpec, Link, LinkHandle, LinkOptions};
 use socpilot::link::ids::{ComponentId, Identity, SystemId};
 
+/// A link with one `udpin` endpoint on a free loopback port: the link, the
+/// address to send to, its stop and its task.
+fn udpin(
+    options: LinkOptions,
+) -> (
+    LinkHandle,
+    SocketAddr,
+    tokio::sync::oneshot::Sender<()>,
+    tokio::task::JoinHandle<()>,
+) {
+    let (stop, stop_rx) = tokio::sync::oneshot::channel::<()>();
+    let (link, task) = Link::spawn(
+        vec![EndpointSpec::parse("udpin:127.0.0.1:0").unwrap()],
+        options,
+        async move {
+            let _ = stop_rx.await;
+        },
+    );
+    let to = SocketAddr::from((
+        [127, 0, 0, 1],
+        link.local_addr(EndpointId(0)).unwrap().port(),
+    ));
+    (link, to, stop, task)
+}
+
 fn peer() -> UdpSocket {
     let s = UdpSocket::bind("127.0.0.1:0").unwrap();
     s.set_read_timeout(Some(Duration::from_millis(300)))
@@ -53,21 +78,10 @@ async fn receives(s: &UdpSocket) -> bool {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_stranger_cannot_take_over_a_udpin_reply_address() {
-    let (stop, stop_rx) = tokio::sync::oneshot::channel::<()>();
-    let (mut link, task) = Link::spawn(
-        vec![EndpointSpec::parse("udpin:127.0.0.1:0").unwrap()],
-        LinkOptions {
-            udp_peer_systems: Some(vec![1, 255]),
-            ..LinkOptions::default()
-        },
-        async move {
-            let _ = stop_rx.await;
-        },
-    );
-    let to = SocketAddr::from((
-        [127, 0, 0, 1],
-        link.local_addr(EndpointId(0)).unwrap().port(),
-    ));
+    let (mut link, to, stop, task) = udpin(LinkOptions {
+        udp_peer_systems: Some(vec![1, 255]),
+        ..LinkOptions::default()
+    });
     let companion = Identity::new(SystemId(1), ComponentId::ONBOARD_COMPUTER).header();
     let hb = MavMessage::HEARTBEAT(HEARTBEAT_DATA::default());
     let (autopilot, stranger, gcs) = (peer(), peer(), peer());
@@ -92,18 +106,7 @@ async fn a_stranger_cannot_take_over_a_udpin_reply_address() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn without_a_filter_any_accepted_frame_leads() {
-    let (stop, stop_rx) = tokio::sync::oneshot::channel::<()>();
-    let (mut link, task) = Link::spawn(
-        vec![EndpointSpec::parse("udpin:127.0.0.1:0").unwrap()],
-        LinkOptions::default(),
-        async move {
-            let _ = stop_rx.await;
-        },
-    );
-    let to = SocketAddr::from((
-        [127, 0, 0, 1],
-        link.local_addr(EndpointId(0)).unwrap().port(),
-    ));
+    let (mut link, to, stop, task) = udpin(LinkOptions::default());
     let companion = Identity::new(SystemId(1), ComponentId::ONBOARD_COMPUTER).header();
     let hb = MavMessage::HEARTBEAT(HEARTBEAT_DATA::default());
     let (a, b) = (peer(), peer());
