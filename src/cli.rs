@@ -977,7 +977,18 @@ fn run_daemon(file: Option<&Path>) -> ExitCode {
             return ExitCode::FAILURE;
         }
     };
-    match runtime.block_on(crate::daemon::service::run(settings, stop_signal())) {
+    // A bench-top run reads the simulator's pack.
+    let samples = (settings.config.sensor.source == crate::daemon::config::SensorSource::Sim)
+        .then(crate::sim::bench_top::sampling);
+    let service = crate::daemon::service::Runtime {
+        samples,
+        ..Default::default()
+    };
+    match runtime.block_on(crate::daemon::service::run_in(
+        settings,
+        service,
+        stop_signal(),
+    )) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("socpilot: {e}");

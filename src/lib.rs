@@ -33,6 +33,7 @@ pub mod calibrate;
 pub mod cli;
 pub mod config;
 pub mod control;
+pub mod controller;
 pub mod daemon;
 pub mod hw;
 pub mod link;

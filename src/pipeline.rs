@@ -3,9 +3,9 @@
 //!
 //! The daemon and the lockstep simulator both drive this same type, so what
 //! the simulator measures is what flies. It enforces the data-side safety
-//! rules of DESIGN.md (fresh, plausible samples; altitude telemetry in
-//! set-point mode); the caller reports the autopilot's side (heartbeat,
-//! armed, mode) in [`Preconditions`].
+//! rules (fresh, plausible samples; altitude telemetry in set-point mode);
+//! the caller reports the autopilot's side (heartbeat, armed, mode) in
+//! [`Preconditions`].
 
 use crate::battery::estimator::{Estimate, Estimator, SocStatus};
 use crate::battery::table::Table;
@@ -18,29 +18,7 @@ use crate::control::{
 use crate::sample::Sample;
 use crate::units::Seconds;
 
-/// What the caller knows about the autopilot.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub struct Preconditions {
-    /// Its heartbeat arrived within the timeout.
-    pub autopilot_alive: bool,
-    pub armed: bool,
-    /// It is in the mode the configured output needs (e.g. GUIDED_NOGPS
-    /// or OFFBOARD for set-point mode).
-    pub mode_ok: bool,
-    /// The autopilot compensates sag itself (MOT_BAT_VOLT_MAX,
-    /// MC_BAT_SCALE_EN): compensating again would apply kb twice.
-    pub compensation_conflict: bool,
-}
-
-impl Preconditions {
-    /// All true: for the simulator's bench tests and unit tests.
-    pub const ALL: Self = Self {
-        autopilot_alive: true,
-        armed: true,
-        mode_ok: true,
-        compensation_conflict: false,
-    };
-}
+pub use crate::link::tracker::Preconditions;
 
 /// Altitude telemetry for the set-point mode's eq. 15 loop.
 #[derive(Debug, Clone, Copy, PartialEq)]

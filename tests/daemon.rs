@@ -382,7 +382,7 @@ fn overriding_on_a_sim_chip() -> (Rig, Gcs, support::Daemon, socpilot::sim::ad79
         &rig.runtime,
         s,
         socpilot::daemon::service::Runtime {
-            sim_chip: Some(chip),
+            samples: Some(socpilot::daemon::service::sample_bus(chip)),
             ephemeral: true,
             ..Default::default()
         },

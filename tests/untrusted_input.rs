@@ -1,5 +1,5 @@
 //! Property tests for what socpilot reads from outside: MAVLink bytes
-//! (through the daemon's own frame reader and handlers, `service::Harness`),
+//! (through the daemon's own frame reader and handlers, `fuzz/harness.rs`),
 //! the configuration, pack profiles and calibration logs. The fuzz targets in
 //! fuzz/ drive the same entry points with libFuzzer; these keep CI exercising
 //! them with structured random input at a modest case count.
@@ -20,7 +20,11 @@ use proptest::prelude::*;
 use socpilot::config::{Config, Settings};
 use socpilot::control::ThrustMode;
 use socpilot::daemon::config::SensorSource;
-use socpilot::daemon::service::{Harness, Observation};
+use socpilot::daemon::service::Observation;
+
+#[path = "../fuzz/harness.rs"]
+mod harness;
+use harness::Harness;
 use socpilot::link::endpoint::Signing;
 
 // ---------------------------------------------------------------------------

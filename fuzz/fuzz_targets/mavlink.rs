@@ -1,7 +1,7 @@
 //! Incoming MAVLink bytes through the daemon: an endpoint's frame reader
 //! (framing, MAVLink 1 rejection, signing checks, counts) and the service's
 //! message handlers with a control tick after each frame
-//! (`socpilot::daemon::service::Harness`).
+//! (`fuzz/harness.rs`, on `socpilot::daemon::replay::Replay`).
 //!
 //! The first byte picks the configuration (thrust mode, sensor source,
 //! signing); the rest is the byte stream. Besides "no panic", every run
@@ -13,10 +13,14 @@
 use std::sync::LazyLock;
 
 use libfuzzer_sys::fuzz_target;
+
+#[path = "../harness.rs"]
+mod harness;
+use harness::Harness;
 use socpilot::config::{Config, Settings};
 use socpilot::control::ThrustMode;
 use socpilot::daemon::config::SensorSource;
-use socpilot::daemon::service::{Harness, Observation};
+use socpilot::daemon::service::Observation;
 use socpilot::link::endpoint::Signing;
 
 static SHIPPED: LazyLock<Settings> = LazyLock::new(|| {

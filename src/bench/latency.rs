@@ -129,7 +129,7 @@ async fn run_async(cfg: &LatencyConfig) -> Result<LatencyReport, LatencyError> {
         settings,
         Runtime {
             clock: Some(clock),
-            sim_chip: None,
+            samples: Some(crate::sim::bench_top::sampling()),
             observer: Some(obs_tx),
             ephemeral: true,
             ..Default::default()

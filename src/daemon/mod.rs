@@ -1,7 +1,5 @@
 //! The companion service (`socpilot run`).
 //!
-//! - [`authority`]: who may command it, and the rate-limited record of
-//!   who tried without being allowed.
 //! - [`config`]: its configuration sections (`[mavlink]`, `[sensor]`,
 //!   `[persistence]`).
 //! - [`state`]: the estimator's state saved atomically to a checksummed
@@ -9,10 +7,12 @@
 //!   state may be resumed after a restart.
 //! - [`saver`]: the thread that writes it, so the service never waits on
 //!   the disk.
-//! - [`service`]: the service itself, its event loop and its runtime.
+//! - [`service`]: the service itself, its event loop and its runtime,
+//!   around the controller core ([`crate::controller`]).
+//! - [`replay`]: the service's handlers driven by hand, without sockets.
 
-pub mod authority;
 pub mod config;
+pub mod replay;
 pub mod saver;
 pub mod service;
 pub mod state;

@@ -1,7 +1,7 @@
 //! What socpilot knows about the vehicle's autopilot, from its messages.
 //!
 //! The pipeline may command thrust only while the autopilot's heartbeat is
-//! fresh, the vehicle armed and in the right mode (DESIGN.md, safety rules);
+//! fresh, the vehicle armed and in the right mode (the safety rules);
 //! set-point mode also needs its altitude, feed-forward mode its hover
 //! parameter, and a reboot must be noticed (streams and parameters have to
 //! be asked for again). [`AutopilotTracker`] folds received messages into
@@ -17,9 +17,33 @@ use mavlink::dialects::common::{
 
 use super::ids::{ComponentId, Identity, SystemId};
 use super::messages::ParamId;
-use crate::pipeline::Preconditions;
 use crate::units::Seconds;
 use crate::validate::{FieldError, check_positive};
+
+/// What the pipeline needs to know about the autopilot before it may
+/// command thrust.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Preconditions {
+    /// Its heartbeat arrived within the timeout.
+    pub autopilot_alive: bool,
+    pub armed: bool,
+    /// It is in the mode the configured output needs (e.g. GUIDED_NOGPS
+    /// or OFFBOARD for set-point mode).
+    pub mode_ok: bool,
+    /// The autopilot compensates sag itself (MOT_BAT_VOLT_MAX,
+    /// MC_BAT_SCALE_EN): compensating again would apply kb twice.
+    pub compensation_conflict: bool,
+}
+
+impl Preconditions {
+    /// All true: for the simulator's bench tests and unit tests.
+    pub const ALL: Self = Self {
+        autopilot_alive: true,
+        armed: true,
+        mode_ok: true,
+        compensation_conflict: false,
+    };
+}
 
 /// Which autopilot is on the other end, from its HEARTBEAT; decides
 /// parameter names (MOT_THST_HOVER or MPC_THR_HOVER) and mode numbers.

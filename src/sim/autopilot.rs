@@ -1348,7 +1348,8 @@ impl AutopilotCore {
         })
     }
 
-    fn heartbeat(&self) -> HEARTBEAT_DATA {
+    /// Its HEARTBEAT as of now (type, autopilot, armed flag and mode).
+    pub fn heartbeat(&self) -> HEARTBEAT_DATA {
         let mut base_mode = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
             | MavModeFlag::MAV_MODE_FLAG_STABILIZE_ENABLED
             | MavModeFlag::MAV_MODE_FLAG_MANUAL_INPUT_ENABLED;

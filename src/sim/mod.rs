@@ -7,7 +7,9 @@
 pub mod actuator;
 pub mod ad7997;
 pub mod autopilot;
+pub mod bench_top;
 pub mod endpoint;
+pub mod load;
 pub mod metrics;
 pub mod plot;
 pub mod realtime;

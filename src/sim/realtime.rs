@@ -412,7 +412,6 @@ async fn run_async(
     let c = &mut settings.config;
     c.sensor.source = SensorSource::Sim;
     c.mavlink.endpoints = vec![format!("udpout:{ap_addr}"), format!("udpout:{gcs_addr}")];
-    c.mavlink.system_id = 1;
     c.mavlink.command_systems = vec![GCS.system.get()];
 
     let (obs_tx, obs_rx) = mpsc::unbounded_channel();
@@ -456,7 +455,7 @@ async fn run_async(
         settings,
         Runtime {
             clock: Some(MonotonicClock::scaled(origin, speedup)),
-            sim_chip: Some(chip),
+            samples: Some(service::sample_bus(chip)),
             observer: Some(obs_tx),
             ephemeral: true,
             ..Default::default()

@@ -1,8 +1,9 @@
-//! Lockstep scenarios: the world, the fake autopilot and socpilot's real
-//! pipeline (sampler on the simulated AD7997, estimator, kb, output modes)
-//! step together in one loop, with no sockets and no wall clock, so a run
-//! is deterministic for a given seed. Commands cross between socpilot and
-//! the autopilot as real MAVLink messages built by the link layer.
+//! Lockstep scenarios: the world, the fake autopilot and socpilot's
+//! controller core (the daemon's own: sampler on the simulated AD7997,
+//! estimator, kb, output modes, engagement policy, autopilot set-up) step
+//! together in one loop, with no sockets and no wall clock, so a run is
+//! deterministic for a given seed. Everything crosses between socpilot and
+//! the autopilot as the MAVLink messages the core builds and reads.
 
 use std::time::Instant;
 
@@ -13,14 +14,9 @@ use serde::Serialize;
 use crate::battery::estimator::SocStatus;
 use crate::config::Settings;
 use crate::control::ThrustMode;
+use crate::controller::{Action, Controller};
 use crate::hw::sampler::{Sampler, SamplerEvent};
 use crate::link::ids::{ComponentId, Identity, SystemId};
-use crate::link::messages::{
-    AttitudeHold, CommandContext, CopterMode, MessageInterval, ParamId, command_message,
-    param_request_read, params, set_message_interval,
-};
-use crate::link::tracker::{AutopilotTracker, TrackerConfig};
-use crate::pipeline::{AltitudeInput, Pipeline, TickInputs};
 use crate::sim::actuator::ActuatorModel;
 use crate::sim::autopilot::{AutopilotConfig, AutopilotCore, AutopilotSensors};
 use crate::sim::metrics::StepResponse;
@@ -250,9 +246,6 @@ const FLIGHT_SENSOR_RANGE_A: f64 = 150.0;
 /// Rate of the altitude stream socpilot asks for in set-point mode.
 pub(crate) const ALTITUDE_STREAM_HZ: f64 = 50.0;
 
-/// The companion computer: socpilot.
-const COMPANION: Identity = Identity::new(SystemId(1), ComponentId::ONBOARD_COMPUTER);
-
 /// Runs one scenario to its end.
 pub fn run(opts: &RunOptions) -> Result<RunResult, ScenarioError> {
     run_with_progress(opts, &mut |_| {})
@@ -291,14 +284,59 @@ pub fn run_with_progress(
     Ok(result)
 }
 
+/// One input the lockstep run gave socpilot's controller core, in order.
+#[derive(Debug, Clone, PartialEq)]
+pub enum ControllerInput {
+    Sample(crate::sample::Sample),
+    Message {
+        now: Seconds,
+        header: MavHeader,
+        msg: MavMessage,
+    },
+    /// An altitude target from the scenario (as a ground station's).
+    AltitudeTarget(f64),
+    /// A control tick, with the scenario's own gate on engaging.
+    Tick {
+        now: Seconds,
+        allow_engagement: bool,
+    },
+}
+
+/// A run's record of what socpilot's controller was given and what it
+/// sent, to drive the daemon's handlers with the same inputs.
+#[derive(Debug, Clone)]
+pub struct Recording {
+    /// The settings the controller was built with.
+    pub settings: Settings,
+    pub inputs: Vec<ControllerInput>,
+    /// Every message the controller sent, with its sender.
+    pub sent: Vec<(Identity, MavMessage)>,
+}
+
+/// As [`run`], recording every input to socpilot's controller and every
+/// message it sent.
+pub fn run_recorded(opts: &RunOptions) -> Result<(RunResult, Recording), ScenarioError> {
+    check_mode(opts)?;
+    let wall = Instant::now();
+    let mut r = Runner::new(opts)?;
+    r.recording = Some(Recording {
+        settings: r.settings.clone(),
+        inputs: Vec::new(),
+        sent: Vec::new(),
+    });
+    r.run(&mut |_| {});
+    let mut result = r.script.finish();
+    result.report.wall_s = wall.elapsed().as_secs_f64();
+    let recording = r.recording.take().expect("set above");
+    Ok((result, recording))
+}
+
 /// What a run of `opts` needs besides the world, whether lockstep or in
 /// real time: socpilot's settings for the mode, the fake autopilot's
 /// configuration and the scenario's script.
 pub(crate) struct Prepared {
     pub settings: Settings,
     pub autopilot: AutopilotConfig,
-    pub required_mode: Option<u32>,
-    pub hover_param: ParamId,
     pub script: Script,
 }
 
@@ -348,8 +386,14 @@ impl Prepared {
             c.thrust.rate_hz = ALTITUDE_STREAM_HZ;
         }
 
+        // The vehicle's ids as socpilot is configured to expect them.
+        let system = SystemId(settings.config.mavlink.system_id);
         let mut ap_cfg = AutopilotConfig {
-            companion_system: COMPANION.system,
+            identity: Identity::new(
+                system,
+                ComponentId(settings.config.mavlink.autopilot_component),
+            ),
+            companion_system: system,
             ..AutopilotConfig::default()
         };
         // The autopilot's own loop is tuned like socpilot's eq. 15 on a full
@@ -371,21 +415,8 @@ impl Prepared {
         if opts.mode == SimMode::Rc {
             // RC overrides are accepted from the ground station's id only:
             // the installation names the companion as that station.
-            ap_cfg.params.sysid_mygcs = COMPANION.system.get();
+            ap_cfg.params.sysid_mygcs = system.get();
         }
-        let required_mode = match opts.mode {
-            SimMode::Setpoint => Some(CopterMode::GuidedNoGps.custom_mode()),
-            SimMode::Rc => Some(CopterMode::Stabilize.custom_mode()),
-            _ => None,
-        };
-        let hover_param = settings
-            .config
-            .thrust
-            .feedforward
-            .param_name
-            .as_deref()
-            .and_then(|n| ParamId::new(n).ok())
-            .unwrap_or(params::MOT_THST_HOVER);
         let pilot_throttle = match opts.scenario {
             ScenarioKind::Bench => throttle_for(&model, bench_ref_g, full_v),
             ScenarioKind::Discharge => 0.55,
@@ -395,8 +426,6 @@ impl Prepared {
         Self {
             settings,
             autopilot: ap_cfg,
-            required_mode,
-            hover_param,
             script: Script::new(opts, bench_ref_g, pilot_throttle),
         }
     }
@@ -412,13 +441,12 @@ struct Runner<'a> {
     opts: &'a RunOptions,
     world: World,
     sampler: SimSampler,
-    pipeline: Pipeline,
+    /// socpilot's controller core, as the daemon drives it.
+    controller: Controller,
+    /// What the controller asked for and has not been delivered yet.
+    actions: Vec<Action>,
     autopilot: AutopilotCore,
-    tracker: AutopilotTracker,
     ap_header: MavHeader,
-    companion_header: MavHeader,
-    ctx: CommandContext,
-    required_mode: Option<u32>,
     dt: f64,
     t: f64,
     throttle: f64,
@@ -426,6 +454,10 @@ struct Runner<'a> {
     tick_period: f64,
     reported: Reported,
     script: Script,
+    /// The settings the controller was built with.
+    settings: Settings,
+    /// When recording: the controller's inputs and what it sent.
+    recording: Option<Recording>,
 }
 
 impl<'a> Runner<'a> {
@@ -442,67 +474,77 @@ impl<'a> Runner<'a> {
             profile.cells(),
             world.clock().clone(),
         )?;
-        let pipeline = Pipeline::new(&settings);
         let autopilot = AutopilotCore::new(p.autopilot);
-        let ap_id = autopilot.identity();
-        let tracker = AutopilotTracker::new(TrackerConfig::new(ap_id.system));
+        let ap_header = autopilot.identity().header();
+        let tick_period = 1.0 / settings.config.thrust.rate_hz;
         Ok(Self {
             opts,
             world,
             sampler,
-            pipeline,
+            controller: Controller::new(settings.clone(), Seconds(0.0)),
+            actions: Vec::new(),
             autopilot,
-            tracker,
-            ap_header: ap_id.header(),
-            companion_header: COMPANION.header(),
-            ctx: CommandContext {
-                target: ap_id,
-                hover_param: p.hover_param,
-                time_boot_ms: 0,
-                attitude: AttitudeHold::ZeroRates,
-            },
-            required_mode: p.required_mode,
+            ap_header,
             dt: 1.0 / opts.physics_hz,
             t: 0.0,
             throttle: 0.0,
             next_tick: 0.0,
-            tick_period: 1.0 / settings.config.thrust.rate_hz,
+            tick_period,
             reported: Reported::default(),
             script: p.script,
+            settings,
+            recording: None,
         })
     }
 
-    /// A message from socpilot to the autopilot; the replies go back to
-    /// socpilot's tracker.
-    fn send(&mut self, msg: &MavMessage) {
-        let now = Seconds(self.t);
-        let replies = self.autopilot.handle(now, &self.companion_header, msg);
-        for reply in &replies {
-            self.tracker.update(now, &self.ap_header, reply);
+    fn record(&mut self, input: impl FnOnce() -> ControllerInput) {
+        if let Some(r) = &mut self.recording {
+            r.inputs.push(input());
         }
     }
 
-    /// What socpilot asks of the autopilot when it connects.
-    fn connect(&mut self) {
-        let target = self.ctx.target;
-        if self.opts.mode == SimMode::Setpoint {
-            // GLOBAL_POSITION_INT (id 33) fast enough for eq. 15.
-            let every = std::time::Duration::from_secs_f64(1.0 / ALTITUDE_STREAM_HZ);
-            self.send(&set_message_interval(
-                target,
-                33,
-                MessageInterval::Every(every),
-            ));
+    /// A message from the autopilot to socpilot.
+    fn to_controller(&mut self, now: Seconds, msg: &MavMessage) {
+        let header = self.ap_header;
+        self.record(|| ControllerInput::Message {
+            now,
+            header,
+            msg: msg.clone(),
+        });
+        self.controller
+            .on_message(now, &header, msg, &mut self.actions);
+    }
+
+    /// Delivers what the controller sends to the autopilot, and the
+    /// autopilot's replies back to the controller, until neither has
+    /// anything more to say.
+    fn deliver(&mut self, now: Seconds) {
+        let mut pending = std::mem::take(&mut self.actions);
+        while !pending.is_empty() {
+            for action in pending.drain(..) {
+                if let Action::Send { from, msg } = action {
+                    for reply in self.autopilot.handle(now, &from.header(), &msg) {
+                        self.to_controller(now, &reply);
+                    }
+                    if let Some(r) = &mut self.recording {
+                        r.sent.push((from, msg));
+                    }
+                }
+            }
+            std::mem::swap(&mut pending, &mut self.actions);
         }
-        if self.opts.mode == SimMode::Feedforward {
-            let id = self.ctx.hover_param;
-            self.send(&param_request_read(target, &id));
-        }
+        self.actions = pending;
     }
 
     fn run(&mut self, progress: &mut dyn FnMut(f64)) {
-        self.connect();
         self.script.start(&mut self.autopilot);
+        // socpilot is connected when the scenario starts: it hears the
+        // autopilot's HEARTBEAT at t = 0, as over a link that was up before
+        // the world started, and asks then for what its mode needs.
+        let now = Seconds(0.0);
+        let heartbeat = MavMessage::HEARTBEAT(self.autopilot.heartbeat());
+        self.to_controller(now, &heartbeat);
+        self.deliver(now);
         let mut k: u64 = 0;
         while !self.script.done() {
             self.step();
@@ -524,12 +566,18 @@ impl<'a> Runner<'a> {
         while self.sampler.next_due().0 <= self.t + 1e-12 {
             for ev in self.sampler.step() {
                 if let SamplerEvent::Sample { sample, .. } = ev {
-                    self.pipeline.on_sample(&sample);
+                    self.record(|| ControllerInput::Sample(sample));
+                    self.controller.on_sample(&sample);
                 }
             }
         }
 
-        self.script.events(self.t, &state, &mut self.autopilot);
+        // The scenario's altitude targets reach socpilot as a ground
+        // station's would.
+        if let Some(target) = self.script.events(self.t, &state, &mut self.autopilot) {
+            self.record(|| ControllerInput::AltitudeTarget(target));
+            self.controller.set_altitude_target(target);
+        }
 
         // The autopilot flies.
         let sensors = AutopilotSensors {
@@ -540,8 +588,9 @@ impl<'a> Runner<'a> {
         };
         self.throttle = self.autopilot.step(now, dt, &sensors);
         for msg in self.autopilot.telemetry(now) {
-            self.tracker.update(now, &self.ap_header, &msg);
+            self.to_controller(now, &msg);
         }
+        self.deliver(now);
 
         // socpilot's control tick.
         if self.t + 1e-12 >= self.next_tick {
@@ -559,34 +608,15 @@ impl<'a> Runner<'a> {
     }
 
     fn control_tick(&mut self, now: Seconds) {
-        let altitude = self
-            .tracker
-            .altitude(now, Seconds(0.5))
-            .map(|a| AltitudeInput {
-                setpoint_m: self.script.setpoint_m(),
-                altitude_m: a.altitude_m,
-                climb_mps: a.climb_mps,
-            });
-        let current_output = match self.opts.mode {
-            SimMode::Setpoint => self.tracker.throttle(now, Seconds(1.0)),
-            SimMode::Feedforward => self
-                .tracker
-                .param(&self.ctx.hover_param)
-                .map(|p| f64::from(p.value)),
-            SimMode::Rc => None,
-            SimMode::Off | SimMode::Px4 => None,
-        };
-        // In set-point mode socpilot engages only once airborne in guided.
-        let mut pre = self.tracker.preconditions(now, self.required_mode);
-        if self.opts.scenario == ScenarioKind::Hover && !self.script.takeoff_done() {
-            pre.mode_ok = false;
-        }
-        let out = self.pipeline.tick(&TickInputs {
+        // The scenario's pilot lets socpilot take over only once the
+        // take-off is over.
+        let flying = self.opts.scenario != ScenarioKind::Hover || self.script.takeoff_done();
+        self.record(|| ControllerInput::Tick {
             now,
-            preconditions: pre,
-            altitude,
-            current_output,
+            allow_engagement: flying,
         });
+        self.controller.allow_engagement(flying);
+        let out = self.controller.control_tick(now, &mut self.actions);
         self.reported = Reported {
             soc_pct: if out.estimate.status == SocStatus::Unknown {
                 f64::NAN
@@ -595,11 +625,6 @@ impl<'a> Runner<'a> {
             },
             kb: out.kb,
         };
-        if let Some(cmd) = out.command {
-            self.ctx.time_boot_ms = (now.0 * 1000.0) as u32;
-            if let Ok(msg) = command_message(&cmd, &self.ctx) {
-                self.send(&msg);
-            }
-        }
+        self.deliver(now);
     }
 }

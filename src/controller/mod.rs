@@ -1,0 +1,589 @@
+//! The controller core: everything socpilot decides, without I/O.
+//!
+//! [`Controller`] owns the pipeline (estimator, kb, the eq. 15 altitude
+//! loop, the output mode), the autopilot tracker and the engagement policy
+//! (which altitude to hold, who may command socpilot, when the autopilot's
+//! own sag compensation forbids ours). It is fed samples and MAVLink
+//! messages and ticked, with the time as an argument, and answers with
+//! [`Action`]s: the messages to send and what an observer should learn.
+//!
+//! The daemon (`socpilot run`) drives it from its sockets, sampler thread
+//! and timers; the lockstep simulator drives it from its world and fake
+//! autopilot. Both only drive it, so what the simulator measures is what
+//! flies.
+//!
+//! - [`authority`]: who may command socpilot, and the rate-limited record
+//!   of who tried without being allowed.
+//! - `commands`: the COMMAND_LONG / COMMAND_INT socpilot serves.
+//! - `setup`: what socpilot asks of an autopilot that connects, and what
+//!   it makes of the parameters it reads back.
+
+pub mod authority;
+mod commands;
+mod setup;
+
+use mavlink::MavHeader;
+use mavlink::dialects::common::{MavCmd, MavMessage, MavResult, MavSeverity};
+
+use crate::battery::estimator::{ChargeState, Estimate, Estimator, Faults};
+use crate::config::Settings;
+use crate::control::ThrustMode;
+use crate::daemon::config::SensorSource;
+use crate::link::ids::{ComponentId, Identity, SystemId};
+use crate::link::messages::{self, AttitudeHold, CommandContext, CopterMode, params};
+use crate::link::telemetry::{self, BatteryReport, ComponentKind, DataHealth, StatusTextIds};
+use crate::link::tracker::{AutopilotTracker, Flavour, TrackerConfig, TrackerEvent};
+use crate::pipeline::{AltitudeInput, Engagement, Pipeline, ReleaseReason, TickInputs, TickOutput};
+use crate::sample::Sample;
+use crate::units::{Amps, Seconds, Volts};
+
+use authority::{CommandPolicy, Refusals};
+
+/// What an observer of the controller (and of the daemon around it)
+/// learns.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Observation {
+    /// A control tick: the estimate, the gain and whether the override is
+    /// engaged, at time `t`, with what the gates saw of the data: the
+    /// newest usable sample's time and whether the data were fresh and
+    /// valid (so a fault campaign can time the stop from the moment the
+    /// data went bad).
+    Tick {
+        t: Seconds,
+        estimate: Estimate,
+        kb: f64,
+        engaged: bool,
+        last_good_sample: Option<Seconds>,
+        data_fresh: bool,
+    },
+    /// A BATTERY_STATUS handed over to be sent at `sent_at`, made from the
+    /// newest usable sample, taken at `sample_t`.
+    BatteryStatus {
+        sent_at: Seconds,
+        sample_t: Option<Seconds>,
+    },
+    /// A COMMAND_LONG addressed to socpilot from `from`: `Some(result)` as
+    /// acknowledged, `None` when ignored because that system may not
+    /// command socpilot.
+    Command {
+        from: MavHeader,
+        command: MavCmd,
+        result: Option<MavResult>,
+    },
+    /// An endpoint's rejected-input counters changed (the daemon checks
+    /// once a second): unsigned, wrongly signed, replayed frames and the
+    /// rest.
+    LinkRejected {
+        endpoint: usize,
+        rejected: crate::link::endpoint::Rejected,
+    },
+    /// A message addressed to socpilot from a system not allowed to
+    /// command it was ignored (no COMMAND_ACK); `total` so far.
+    CommandRefused { system: u32, total: u64 },
+}
+
+/// One thing the controller wants done, in order.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Action {
+    /// Send `msg` as socpilot's component `from`.
+    Send { from: Identity, msg: MavMessage },
+    /// Tell the observer, if there is one.
+    Observe(Observation),
+}
+
+/// Period of the autopilot's SYS_STATUS when it is the sensor
+/// (`sensor.source = "mavlink"`).
+const MAVLINK_SAMPLE_PERIOD_MS: u64 = 50;
+
+/// How old the autopilot's altitude may be for the eq. 15 loop.
+const ALTITUDE_MAX_AGE: Seconds = Seconds(0.5);
+
+/// How old the autopilot's reported throttle may be to engage from.
+const THROTTLE_MAX_AGE: Seconds = Seconds(1.0);
+
+/// Without a sample for this long after the start, "no sample yet" in
+/// BATTERY_STATUS becomes a fault.
+const START_GRACE_S: f64 = 5.0;
+
+/// The controller for one pack, one output and one autopilot.
+pub struct Controller {
+    settings: Settings,
+    pipeline: Pipeline,
+    tracker: AutopilotTracker,
+    companion: Identity,
+    battery: Identity,
+    autopilot: Identity,
+    ctx: CommandContext,
+    started: Seconds,
+    last_charge_state: ChargeState,
+    last_faults: Faults,
+    last_engagement: Engagement,
+    hover_param_original: Option<f32>,
+    double_compensation: Option<String>,
+    setpoint_m: Option<f64>,
+    /// The altitude a ground station (or the simulator's script) asked
+    /// for; forgotten on disarm, so no target from an earlier flight is
+    /// flown.
+    altitude_target_m: Option<f64>,
+    /// The caller's own gate (the simulator's pilot lets socpilot engage
+    /// only once its scripted take-off is over).
+    engagement_allowed: bool,
+    last_good_sample: Option<Seconds>,
+    last_sample_valid: bool,
+    text_ids: StatusTextIds,
+    policy: CommandPolicy,
+    refusals: Refusals,
+}
+
+impl Controller {
+    /// The controller before its first input, at `now`. The staleness
+    /// limit of `settings` is widened to five periods of the autopilot's
+    /// SYS_STATUS when that is the sensor (datagrams arrive with jitter);
+    /// [`settings`](Self::settings) returns them so.
+    pub fn new(mut settings: Settings, now: Seconds) -> Self {
+        apply_stale_limit(&mut settings);
+        let c = &settings.config;
+        let system = SystemId(c.mavlink.system_id);
+        let autopilot = Identity::new(system, ComponentId(c.mavlink.autopilot_component));
+        let mut tracker_cfg = TrackerConfig::new(system);
+        tracker_cfg.autopilot = autopilot;
+        tracker_cfg.heartbeat_timeout = Seconds(c.mavlink.heartbeat_timeout_ms as f64 / 1000.0);
+        Self {
+            pipeline: Pipeline::new(&settings),
+            tracker: AutopilotTracker::new(tracker_cfg),
+            companion: Identity::new(system, ComponentId::ONBOARD_COMPUTER),
+            battery: Identity::new(system, ComponentId::BATTERY),
+            autopilot,
+            ctx: CommandContext {
+                target: autopilot,
+                hover_param: params::MOT_THST_HOVER,
+                time_boot_ms: 0,
+                attitude: AttitudeHold::ZeroRates,
+            },
+            started: now,
+            last_charge_state: ChargeState::Unknown,
+            last_faults: Faults::empty(),
+            last_engagement: Engagement::Released(ReleaseReason::Starting),
+            hover_param_original: None,
+            double_compensation: None,
+            setpoint_m: None,
+            altitude_target_m: None,
+            engagement_allowed: true,
+            last_good_sample: None,
+            last_sample_valid: false,
+            text_ids: StatusTextIds::default(),
+            policy: CommandPolicy::new(system, &c.mavlink.command_systems),
+            refusals: Refusals::default(),
+            settings,
+        }
+    }
+
+    /// The settings in force (with the staleness limit as applied).
+    pub fn settings(&self) -> &Settings {
+        &self.settings
+    }
+
+    /// The estimator, for persistence.
+    pub fn estimator(&self) -> &Estimator {
+        self.pipeline.estimator()
+    }
+
+    /// The estimator, to restore a saved state into.
+    pub fn estimator_mut(&mut self) -> &mut Estimator {
+        self.pipeline.estimator_mut()
+    }
+
+    pub fn engagement(&self) -> Engagement {
+        self.pipeline.engagement()
+    }
+
+    /// The newest usable sample's time.
+    pub fn last_good_sample(&self) -> Option<Seconds> {
+        self.last_good_sample
+    }
+
+    /// Whether `system` may command socpilot.
+    pub fn may_command(&self, system: u32) -> bool {
+        self.policy.allows(system)
+    }
+
+    /// What socpilot knows of the autopilot.
+    pub fn tracker(&self) -> &AutopilotTracker {
+        &self.tracker
+    }
+
+    /// Sets the altitude to hold in set-point mode, as MAV_CMD_DO_CHANGE_ALTITUDE
+    /// does (unchecked: the caller is trusted); forgotten on disarm.
+    pub fn set_altitude_target(&mut self, altitude_m: f64) {
+        self.altitude_target_m = Some(altitude_m);
+    }
+
+    /// The caller's own gate on engaging, on top of every safety rule
+    /// (default: allowed). While false the output is released as if the
+    /// autopilot were in the wrong mode.
+    pub fn allow_engagement(&mut self, allowed: bool) {
+        self.engagement_allowed = allowed;
+    }
+
+    fn send(&self, from: Identity, msg: MavMessage, out: &mut Vec<Action>) {
+        out.push(Action::Send { from, msg });
+    }
+
+    /// A STATUSTEXT from socpilot (split in chunks as needed), also logged.
+    pub fn statustext(&mut self, severity: MavSeverity, text: &str, out: &mut Vec<Action>) {
+        tracing::info!(%text, "STATUSTEXT");
+        for m in telemetry::status_text(&mut self.text_ids, severity, &format!("socpilot: {text}"))
+        {
+            self.send(self.companion, m, out);
+        }
+    }
+
+    fn time_boot_ms(&self, now: Seconds) -> u32 {
+        let ms = (now.0 - self.started.0) * 1000.0;
+        if ms.is_finite() && ms > 0.0 {
+            ms.min(f64::from(u32::MAX)) as u32
+        } else {
+            0
+        }
+    }
+
+    /// A pack sample (from the sampler, or from the autopilot's telemetry
+    /// through [`sample_from`](Self::sample_from)).
+    pub fn on_sample(&mut self, sample: &Sample) {
+        self.last_sample_valid = sample.is_usable();
+        if self.last_sample_valid {
+            self.last_good_sample = Some(sample.t);
+        }
+        self.pipeline.on_sample(sample);
+    }
+
+    /// The pack sample `msg` carries, when the autopilot's power module is
+    /// the sensor (`sensor.source = "mavlink"`): its SYS_STATUS.
+    pub fn sample_from(
+        &self,
+        now: Seconds,
+        header: &MavHeader,
+        msg: &MavMessage,
+    ) -> Option<Sample> {
+        let MavMessage::SYS_STATUS(s) = msg else {
+            return None;
+        };
+        if self.settings.config.sensor.source != SensorSource::Mavlink
+            || Identity::of_sender(header) != Some(self.autopilot)
+        {
+            return None;
+        }
+        let volts = f64::from(s.voltage_battery) / 1000.0;
+        let amps = f64::from(s.current_battery) / 100.0;
+        let mut sample = Sample::new(now, Volts(volts), Amps(amps));
+        if s.voltage_battery == u16::MAX || s.current_battery < 0 {
+            sample.validity = Err(crate::sample::InvalidReason::NotFinite);
+        }
+        Some(sample)
+    }
+
+    /// Whether `msg` is addressed to one of socpilot's components (or to
+    /// every component of its system).
+    fn addressed_to_us(&self, msg: &MavMessage) -> bool {
+        use mavlink::Message;
+        msg.target_system_id() == Some(self.companion.system.get())
+            && msg.target_component_id().is_some_and(|c| {
+                c == 0
+                    || c == ComponentId::ONBOARD_COMPUTER.get()
+                    || c == ComponentId::BATTERY.get()
+            })
+    }
+
+    /// A MAVLink message received at `now`: tracks the autopilot, serves
+    /// commands from those allowed to give them, ignores (and counts) the
+    /// rest. A sample it carries is taken by [`sample_from`](Self::sample_from).
+    pub fn on_message(
+        &mut self,
+        now: Seconds,
+        header: &MavHeader,
+        msg: &MavMessage,
+        out: &mut Vec<Action>,
+    ) {
+        use mavlink::Message;
+        if self.addressed_to_us(msg) && !self.policy.allows(header.system_id) {
+            if let Some(r) = self.refusals.note(
+                now,
+                header.system_id,
+                header.component_id,
+                msg.message_name(),
+            ) {
+                tracing::warn!(
+                    system = r.system,
+                    component = r.component,
+                    message = r.message,
+                    refused = r.since_last,
+                    total = r.total,
+                    "ignored a message from a system not allowed to command socpilot \
+                     (not in mavlink.command_systems); no reply sent"
+                );
+            }
+            out.push(Action::Observe(Observation::CommandRefused {
+                system: header.system_id,
+                total: self.refusals.total(),
+            }));
+            if let MavMessage::COMMAND_LONG(c) = msg {
+                out.push(Action::Observe(Observation::Command {
+                    from: *header,
+                    command: c.command,
+                    result: None,
+                }));
+            }
+            return;
+        }
+        for ev in self.tracker.update(now, header, msg) {
+            match ev {
+                TrackerEvent::Connected(flavour) => self.on_autopilot_connected(flavour, out),
+                TrackerEvent::Rebooted => {
+                    tracing::warn!("autopilot rebooted");
+                    let flavour = self.tracker.flavour().unwrap_or(Flavour::ArduPilot);
+                    self.on_autopilot_connected(flavour, out);
+                }
+                TrackerEvent::Param { id, value } => self.on_param(&id, value, out),
+                _ => {}
+            }
+        }
+        match msg {
+            MavMessage::COMMAND_LONG(c) => self.on_command(now, header, c, out),
+            MavMessage::COMMAND_INT(c) => {
+                self.on_command(now, header, &commands::command_int_as_long(c), out)
+            }
+            _ => {}
+        }
+    }
+
+    /// The autopilot mode the configured output needs, on this flavour.
+    fn required_mode(&self) -> Option<u32> {
+        match self.settings.config.thrust.mode {
+            ThrustMode::Setpoint => match self.tracker.flavour() {
+                Some(Flavour::Px4) => Some(messages::PX4_OFFBOARD_CUSTOM_MODE),
+                _ => Some(CopterMode::GuidedNoGps.custom_mode()),
+            },
+            _ => None,
+        }
+    }
+
+    /// One control tick at `now`: checks every precondition, engages or
+    /// releases the output, and sends the thrust command and the
+    /// STATUSTEXTs of what changed.
+    pub fn control_tick(&mut self, now: Seconds, out: &mut Vec<Action>) -> TickOutput {
+        let mode = self.settings.config.thrust.mode;
+        let mut pre = self.tracker.preconditions(now, self.required_mode());
+        pre.compensation_conflict = self.double_compensation.is_some();
+        pre.mode_ok &= self.engagement_allowed;
+        let altitude = self.tracker.altitude(now, ALTITUDE_MAX_AGE);
+        if !pre.armed {
+            self.altitude_target_m = None;
+        }
+        if mode == ThrustMode::Setpoint {
+            if let Some(target) = self.altitude_target_m {
+                self.setpoint_m = Some(target);
+            } else if !matches!(self.pipeline.engagement(), Engagement::Engaged) {
+                // No target given: hold the altitude the vehicle had when
+                // socpilot engaged.
+                self.setpoint_m = altitude.map(|a| a.altitude_m);
+            }
+        }
+        let inputs = TickInputs {
+            now,
+            preconditions: pre,
+            altitude: match (altitude, self.setpoint_m) {
+                (Some(a), Some(sp)) => Some(AltitudeInput {
+                    setpoint_m: sp,
+                    altitude_m: a.altitude_m,
+                    climb_mps: a.climb_mps,
+                }),
+                _ => None,
+            },
+            current_output: match mode {
+                ThrustMode::Setpoint => self.tracker.throttle(now, THROTTLE_MAX_AGE),
+                ThrustMode::Feedforward => self
+                    .tracker
+                    .param(&self.ctx.hover_param)
+                    .map(|p| f64::from(p.value)),
+                _ => None,
+            },
+        };
+        let tick = self.pipeline.tick(&inputs);
+        if tick.changed {
+            match tick.engagement {
+                Engagement::Engaged => self.statustext(
+                    MavSeverity::MAV_SEVERITY_NOTICE,
+                    &format!("thrust override started ({mode:?} mode)"),
+                    out,
+                ),
+                Engagement::Released(reason) => {
+                    if matches!(self.last_engagement, Engagement::Engaged) {
+                        self.statustext(
+                            MavSeverity::MAV_SEVERITY_WARNING,
+                            &format!("thrust override stopped: {reason}"),
+                            out,
+                        );
+                        self.release_output(out);
+                    }
+                }
+            }
+            self.last_engagement = tick.engagement;
+        }
+        if let Some(cmd) = tick.command {
+            self.ctx.time_boot_ms = self.time_boot_ms(now);
+            match messages::command_message(&cmd, &self.ctx) {
+                Ok(msg) => self.send(self.companion, msg, out),
+                Err(e) => tracing::warn!(error = %e, "cannot build the thrust command"),
+            }
+        }
+        out.push(Action::Observe(Observation::Tick {
+            t: now,
+            estimate: tick.estimate,
+            kb: tick.kb,
+            engaged: matches!(tick.engagement, Engagement::Engaged),
+            last_good_sample: self.last_good_sample,
+            data_fresh: self.data_health(now) == DataHealth::Fresh,
+        }));
+        self.announce_battery(&tick.estimate, out);
+        tick
+    }
+
+    /// STATUSTEXTs for charge-state and fault transitions.
+    fn announce_battery(&mut self, e: &Estimate, out: &mut Vec<Action>) {
+        if e.charge_state != self.last_charge_state {
+            if e.charge_state != ChargeState::Unknown {
+                let severity = match e.charge_state {
+                    ChargeState::Critical | ChargeState::Emergency => {
+                        MavSeverity::MAV_SEVERITY_CRITICAL
+                    }
+                    ChargeState::Low => MavSeverity::MAV_SEVERITY_WARNING,
+                    _ => MavSeverity::MAV_SEVERITY_INFO,
+                };
+                self.statustext(
+                    severity,
+                    &format!("battery {:?} at {:.0} %", e.charge_state, e.soc.0).to_lowercase(),
+                    out,
+                );
+            }
+            self.last_charge_state = e.charge_state;
+        }
+        let new_faults = e.faults - self.last_faults;
+        if !new_faults.is_empty() && !(new_faults - Faults::INVALID_SAMPLE).is_empty() {
+            self.statustext(
+                MavSeverity::MAV_SEVERITY_ERROR,
+                &format!("battery fault {new_faults:?}"),
+                out,
+            );
+        }
+        self.last_faults = e.faults;
+    }
+
+    /// Hands control back cleanly: the RC channel released, the hover
+    /// parameter restored. Set-point mode simply stops streaming (the
+    /// autopilot falls back after its guided timeout).
+    fn release_output(&mut self, out: &mut Vec<Action>) {
+        match self.settings.config.thrust.mode {
+            ThrustMode::Rc => {
+                let ch = self.settings.config.thrust.rc.channel;
+                match messages::rc_release(self.autopilot, ch) {
+                    Ok(m) => self.send(self.companion, m, out),
+                    Err(e) => tracing::warn!(error = %e, "cannot build the RC release"),
+                }
+            }
+            ThrustMode::Feedforward => {
+                if let Some(v) = self.hover_param_original
+                    && let Ok(m) = messages::param_set(self.autopilot, &self.ctx.hover_param, v)
+                {
+                    self.send(self.companion, m, out);
+                }
+            }
+            _ => {}
+        }
+    }
+
+    /// At shutdown: releases the override if it is engaged, saying why.
+    pub fn shutdown(&mut self, out: &mut Vec<Action>) {
+        if matches!(self.pipeline.engagement(), Engagement::Engaged) {
+            self.statustext(
+                MavSeverity::MAV_SEVERITY_NOTICE,
+                "thrust override stopped: shutting down",
+                out,
+            );
+            self.release_output(out);
+        }
+    }
+
+    /// How current the data behind BATTERY_STATUS are at `now`.
+    pub fn data_health(&self, now: Seconds) -> DataHealth {
+        let limit = self.settings.config.safety.stale_after_ms as f64 / 1000.0;
+        match self.last_good_sample {
+            // A start-up grace of a few seconds before "no sample" is a fault.
+            None if now.0 - self.started.0 < START_GRACE_S => DataHealth::NoSample,
+            None => DataHealth::Stale,
+            Some(t) if now.0 - t.0 > limit => DataHealth::Stale,
+            Some(_) if !self.last_sample_valid => DataHealth::Invalid,
+            Some(_) => DataHealth::Fresh,
+        }
+    }
+
+    /// BATTERY_STATUS from the battery component, and kb as a named value.
+    pub fn battery_status(&self, now: Seconds, out: &mut Vec<Action>) {
+        let report = BatteryReport {
+            id: self.settings.config.mavlink.battery_id,
+            estimate: self.pipeline.estimate(),
+            profile: &self.settings.profile,
+            cell_volts: None,
+            data: self.data_health(now),
+        };
+        self.send(self.battery, telemetry::battery_status(&report), out);
+        out.push(Action::Observe(Observation::BatteryStatus {
+            sent_at: now,
+            sample_t: self.last_good_sample,
+        }));
+        self.send(
+            self.companion,
+            telemetry::kb_value(self.time_boot_ms(now), self.pipeline.kb()),
+            out,
+        );
+    }
+
+    /// BATTERY_INFO: the pack's static description.
+    pub fn battery_info(&self, out: &mut Vec<Action>) {
+        let info = telemetry::battery_info(
+            self.settings.config.mavlink.battery_id,
+            &self.settings.profile,
+            None,
+        );
+        self.send(self.battery, info, out);
+    }
+
+    /// The companion's and the battery's HEARTBEATs.
+    pub fn heartbeats(&self, out: &mut Vec<Action>) {
+        self.send(
+            self.companion,
+            telemetry::heartbeat(ComponentKind::OnboardComputer),
+            out,
+        );
+        self.send(
+            self.battery,
+            telemetry::heartbeat(ComponentKind::Battery),
+            out,
+        );
+    }
+}
+
+/// When the data count as stale: the configured limit, but at least five
+/// periods of the autopilot's SYS_STATUS when that is the sensor (datagrams
+/// arrive with jitter).
+fn stale_limit_s(settings: &Settings) -> f64 {
+    let configured = settings.config.safety.stale_after_ms as f64 / 1000.0;
+    match settings.config.sensor.source {
+        SensorSource::Mavlink => configured.max(5.0 * MAVLINK_SAMPLE_PERIOD_MS as f64 / 1000.0),
+        _ => configured,
+    }
+}
+
+/// One staleness limit for the pipeline's gate and the telemetry.
+fn apply_stale_limit(settings: &mut Settings) {
+    settings.config.safety.stale_after_ms = (stale_limit_s(settings) * 1000.0).round() as u64;
+}

@@ -1,0 +1,118 @@
+//! What socpilot asks of an autopilot that connects (the streams and
+//! parameters its output mode needs), and what it makes of the parameters
+//! it reads back: the autopilot's own sag compensation, which would apply
+//! kb twice, and the hover thrust to restore on release.
+
+use std::time::Duration;
+
+use mavlink::dialects::common::MavSeverity;
+
+use super::{Action, Controller, MAVLINK_SAMPLE_PERIOD_MS};
+use crate::config::Settings;
+use crate::control::ThrustMode;
+use crate::daemon::config::SensorSource;
+use crate::link::messages::{self, MessageInterval, ParamId, params};
+use crate::link::tracker::Flavour;
+
+/// SYS_STATUS's message id.
+const MSG_SYS_STATUS: u32 = 1;
+/// GLOBAL_POSITION_INT's message id: the altitude for eq. 15.
+const MSG_GLOBAL_POSITION_INT: u32 = 33;
+/// VFR_HUD's message id: the throttle to engage from.
+const MSG_VFR_HUD: u32 = 74;
+
+/// The parameter feed-forward mode writes: the configured one, else the
+/// flavour's hover thrust.
+fn hover_param(settings: &Settings, flavour: Flavour) -> ParamId {
+    match (&settings.config.thrust.feedforward.param_name, flavour) {
+        (Some(name), _) => ParamId::new(name).unwrap_or(params::MOT_THST_HOVER),
+        (None, Flavour::Px4) => params::MPC_THR_HOVER,
+        _ => params::MOT_THST_HOVER,
+    }
+}
+
+impl Controller {
+    /// Asks for what the output mode needs, and checks for the
+    /// autopilot's own sag compensation.
+    pub(super) fn on_autopilot_connected(&mut self, flavour: Flavour, out: &mut Vec<Action>) {
+        tracing::info!(?flavour, "autopilot connected");
+        self.battery_info(out);
+        let target = self.autopilot;
+        let mode = self.settings.config.thrust.mode;
+        let every = |ms| MessageInterval::Every(Duration::from_millis(ms));
+        if self.settings.config.sensor.source == SensorSource::Mavlink {
+            // The autopilot's power module is the sensor: SYS_STATUS at
+            // 20 Hz, well inside the staleness limit.
+            let m = messages::set_message_interval(
+                target,
+                MSG_SYS_STATUS,
+                every(MAVLINK_SAMPLE_PERIOD_MS),
+            );
+            self.send(self.companion, m, out);
+        }
+        self.ctx.hover_param = hover_param(&self.settings, flavour);
+        let mut wanted = vec![
+            params::MOT_BAT_VOLT_MAX,
+            params::MC_BAT_SCALE_EN,
+            params::MOT_HOVER_LEARN,
+        ];
+        if mode == ThrustMode::Feedforward {
+            wanted.push(self.ctx.hover_param);
+        }
+        for id in wanted {
+            self.send(
+                self.companion,
+                messages::param_request_read(target, &id),
+                out,
+            );
+        }
+        if mode == ThrustMode::Setpoint {
+            // The altitude at 50 Hz for eq. 15, the throttle at 10 Hz.
+            for (id, ms) in [(MSG_GLOBAL_POSITION_INT, 20), (MSG_VFR_HUD, 100)] {
+                let m = messages::set_message_interval(target, id, every(ms));
+                self.send(self.companion, m, out);
+            }
+        }
+    }
+
+    /// A parameter the autopilot reported.
+    pub(super) fn on_param(&mut self, id: &ParamId, value: f32, out: &mut Vec<Action>) {
+        let mode = self.settings.config.thrust.mode;
+        let conflict = if *id == params::MOT_BAT_VOLT_MAX && value > 0.0 {
+            Some(format!(
+                "MOT_BAT_VOLT_MAX = {value}: the autopilot compensates sag itself"
+            ))
+        } else if *id == params::MC_BAT_SCALE_EN && value != 0.0 {
+            Some("MC_BAT_SCALE_EN = 1: the autopilot scales thrust by voltage itself".to_string())
+        } else {
+            None
+        };
+        if *id == params::MOT_HOVER_LEARN && value != 0.0 && mode == ThrustMode::Feedforward {
+            self.statustext(
+                MavSeverity::MAV_SEVERITY_WARNING,
+                "MOT_HOVER_LEARN is on: it fights the hover-thrust writes",
+                out,
+            );
+        }
+        if let Some(c) = conflict {
+            if mode != ThrustMode::Off && self.double_compensation.is_none() {
+                self.statustext(
+                    MavSeverity::MAV_SEVERITY_WARNING,
+                    &format!("{c}; thrust compensation refused (double compensation)"),
+                    out,
+                );
+            }
+            self.double_compensation = Some(c);
+        } else if (*id == params::MOT_BAT_VOLT_MAX || *id == params::MC_BAT_SCALE_EN)
+            && self
+                .double_compensation
+                .as_deref()
+                .is_some_and(|c| c.starts_with(id.as_str()))
+        {
+            self.double_compensation = None;
+        }
+        if *id == self.ctx.hover_param && self.hover_param_original.is_none() {
+            self.hover_param_original = Some(value);
+        }
+    }
+}
