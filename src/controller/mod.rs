@@ -83,6 +83,9 @@ pub enum Observation {
 }
 
 /// One thing the controller wants done, in order.
+// Messages are the common case and go through a reused buffer: boxing
+// them would cost an allocation each to save space nobody keeps.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, PartialEq)]
 pub enum Action {
     /// Send `msg` as socpilot's component `from`.

@@ -504,7 +504,7 @@ impl<'a> Runner<'a> {
     }
 
     /// A message from the autopilot to socpilot.
-    fn to_controller(&mut self, now: Seconds, msg: &MavMessage) {
+    fn hand_over(&mut self, now: Seconds, msg: &MavMessage) {
         let header = self.ap_header;
         self.record(|| ControllerInput::Message {
             now,
@@ -524,7 +524,7 @@ impl<'a> Runner<'a> {
             for action in pending.drain(..) {
                 if let Action::Send { from, msg } = action {
                     for reply in self.autopilot.handle(now, &from.header(), &msg) {
-                        self.to_controller(now, &reply);
+                        self.hand_over(now, &reply);
                     }
                     if let Some(r) = &mut self.recording {
                         r.sent.push((from, msg));
@@ -543,7 +543,7 @@ impl<'a> Runner<'a> {
         // the world started, and asks then for what its mode needs.
         let now = Seconds(0.0);
         let heartbeat = MavMessage::HEARTBEAT(self.autopilot.heartbeat());
-        self.to_controller(now, &heartbeat);
+        self.hand_over(now, &heartbeat);
         self.deliver(now);
         let mut k: u64 = 0;
         while !self.script.done() {
@@ -588,7 +588,7 @@ impl<'a> Runner<'a> {
         };
         self.throttle = self.autopilot.step(now, dt, &sensors);
         for msg in self.autopilot.telemetry(now) {
-            self.to_controller(now, &msg);
+            self.hand_over(now, &msg);
         }
         self.deliver(now);
 
