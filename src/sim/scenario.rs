@@ -291,7 +291,7 @@ pub enum ControllerInput {
     Message {
         now: Seconds,
         header: MavHeader,
-        msg: MavMessage,
+        msg: Box<MavMessage>,
     },
     /// An altitude target from the scenario (as a ground station's).
     AltitudeTarget(f64),
@@ -509,7 +509,7 @@ impl<'a> Runner<'a> {
         self.record(|| ControllerInput::Message {
             now,
             header,
-            msg: msg.clone(),
+            msg: Box::new(msg.clone()),
         });
         self.controller
             .on_message(now, &header, msg, &mut self.actions);
