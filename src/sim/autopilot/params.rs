@@ -1,0 +1,446 @@
+//! The parameter table: the typed [`AutopilotParams`], each also reachable
+//! by its ArduPilot (or PX4) name through the MAVLink parameter protocol.
+
+use mavlink::dialects::common::{
+    MavMessage, MavParamType, PARAM_REQUEST_READ_DATA, PARAM_SET_DATA, PARAM_VALUE_DATA,
+};
+
+use super::flight::HOVER_RANGE;
+use super::{AutopilotCore, AutopilotError};
+use crate::link::messages::{ParamId, params};
+
+/// The fake autopilot's parameters, typed. Each is also reachable through
+/// the MAVLink parameter protocol under its ArduPilot (or PX4) name.
+#[derive(Debug, Clone, PartialEq)]
+pub struct AutopilotParams {
+    /// MOT_THST_HOVER: hover throttle, the altitude loop's feed-forward.
+    /// Default 0.5 (the world hovers at about 50 % on a full pack).
+    pub mot_thst_hover: f64,
+    /// MOT_HOVER_LEARN: 0 off (default, so the classical baseline stays
+    /// classical), 1 learn, 2 learn and save.
+    pub mot_hover_learn: u8,
+    /// MOT_BAT_VOLT_MAX: ArduPilot voltage compensation, upper pack voltage;
+    /// 0 (default) = off.
+    pub mot_bat_volt_max: f64,
+    /// MOT_BAT_VOLT_MIN: its lower pack voltage. Default 0.
+    pub mot_bat_volt_min: f64,
+    /// MOT_THST_EXPO: thrust curve expo. Default 0 (linear): the world's
+    /// actuator model maps throttle to thrust itself, and the autopilot
+    /// should not linearise a curve it does not know.
+    pub mot_thst_expo: f64,
+    /// MC_BAT_SCALE_EN: PX4-style thrust scaling by voltage. Default off.
+    pub mc_bat_scale_en: bool,
+    /// BAT_V_CHARGED: full cell voltage for that scaling, V. Default 4.05
+    /// (PX4's BAT1_V_CHARGED default).
+    pub bat_v_charged: f64,
+    /// BAT_R_INTERNAL: internal resistance per cell, Ω, for the load
+    /// correction of both compensations. Default 0.005.
+    pub bat_r_internal: f64,
+    /// BAT_N_CELLS: cells in series. Default 4.
+    pub bat_n_cells: u8,
+    /// BATT_CAPACITY: pack capacity for coulomb counting, mAh. Default
+    /// 22000 (two 11 Ah packs in parallel, the paper's flight).
+    pub batt_capacity_mah: f64,
+    /// GUID_OPTIONS: bit 3 (8) makes SET_ATTITUDE_TARGET thrust a thrust;
+    /// otherwise it is a climb rate (0.5 = hold). Default 0, as ArduPilot.
+    pub guid_options: u32,
+    /// GUID_TIMEOUT: guided set-points older than this are dropped and the
+    /// autopilot holds altitude itself, s. Default 3.
+    pub guid_timeout_s: f64,
+    /// RC_OVERRIDE_TIME: RC overrides older than this are dropped, s;
+    /// 0 disables overrides, negative never times out. Default 3.
+    pub rc_override_time_s: f64,
+    /// RCMAP_THROTTLE: the throttle channel. Default 3.
+    pub rcmap_throttle: u8,
+    /// SYSID_MYGCS: RC overrides are accepted only from this system (and
+    /// SET_ATTITUDE_TARGET from it or the companion). Default 255.
+    pub sysid_mygcs: u8,
+    /// PILOT_SPEED_UP: climb rate at full stick / full guided climb, cm/s.
+    /// Default 250.
+    pub pilot_speed_up_cms: f64,
+    /// SIM_ALT_P: altitude loop, thrust per metre. Default 0.12.
+    pub alt_p: f64,
+    /// SIM_ALT_I: thrust per metre·second. Default 0.03.
+    pub alt_i: f64,
+    /// SIM_ALT_D: thrust per m/s of climb (on the measured climb rate).
+    /// Default 0.08.
+    pub alt_d: f64,
+    /// SIM_ALT_IMAX: integrator bound, thrust. Default 0.2.
+    pub alt_imax: f64,
+}
+
+impl Default for AutopilotParams {
+    fn default() -> Self {
+        Self {
+            mot_thst_hover: 0.5,
+            mot_hover_learn: 0,
+            mot_bat_volt_max: 0.0,
+            mot_bat_volt_min: 0.0,
+            mot_thst_expo: 0.0,
+            mc_bat_scale_en: false,
+            bat_v_charged: 4.05,
+            bat_r_internal: 0.005,
+            bat_n_cells: 4,
+            batt_capacity_mah: 22000.0,
+            guid_options: 0,
+            guid_timeout_s: 3.0,
+            rc_override_time_s: 3.0,
+            rcmap_throttle: 3,
+            sysid_mygcs: 255,
+            pilot_speed_up_cms: 250.0,
+            alt_p: 0.12,
+            alt_i: 0.03,
+            alt_d: 0.08,
+            alt_imax: 0.2,
+        }
+    }
+}
+
+/// One parameter of the table: name, wire type, accepted range, accessors.
+struct ParamSpec {
+    id: ParamId,
+    /// REAL32, or an integer type (values must then be whole numbers).
+    param_type: MavParamType,
+    min: f64,
+    max: f64,
+    get: fn(&AutopilotParams) -> f64,
+    set: fn(&mut AutopilotParams, f64),
+}
+
+const REAL: MavParamType = MavParamType::MAV_PARAM_TYPE_REAL32;
+const INT8: MavParamType = MavParamType::MAV_PARAM_TYPE_INT8;
+const INT16: MavParamType = MavParamType::MAV_PARAM_TYPE_INT16;
+const INT32: MavParamType = MavParamType::MAV_PARAM_TYPE_INT32;
+
+/// One [`ParamSpec`] row for the field `$field`: an `f64` field as it is,
+/// `as bool` or `as` an integer type for the others.
+macro_rules! param {
+    ($id:expr, $type:expr, $min:expr, $max:expr, $field:ident) => {
+        ParamSpec {
+            id: $id,
+            param_type: $type,
+            min: $min,
+            max: $max,
+            get: |p| p.$field,
+            set: |p, v| p.$field = v,
+        }
+    };
+    ($id:expr, $type:expr, $min:expr, $max:expr, $field:ident as bool) => {
+        ParamSpec {
+            id: $id,
+            param_type: $type,
+            min: $min,
+            max: $max,
+            get: |p| f64::from(u8::from(p.$field)),
+            set: |p, v| p.$field = v != 0.0,
+        }
+    };
+    ($id:expr, $type:expr, $min:expr, $max:expr, $field:ident as $int:ty) => {
+        ParamSpec {
+            id: $id,
+            param_type: $type,
+            min: $min,
+            max: $max,
+            get: |p| f64::from(p.$field),
+            set: |p, v| p.$field = v as $int,
+        }
+    };
+}
+
+/// The parameter table, in PARAM_REQUEST_LIST order.
+const PARAMS: &[ParamSpec] = &[
+    param!(
+        params::MOT_THST_HOVER,
+        REAL,
+        HOVER_RANGE.0,
+        HOVER_RANGE.1,
+        mot_thst_hover
+    ),
+    param!(
+        params::MOT_HOVER_LEARN,
+        INT8,
+        0.0,
+        2.0,
+        mot_hover_learn as u8
+    ),
+    param!(params::MOT_BAT_VOLT_MAX, REAL, 0.0, 100.0, mot_bat_volt_max),
+    param!(params::MOT_BAT_VOLT_MIN, REAL, 0.0, 100.0, mot_bat_volt_min),
+    param!(
+        ParamId::known("MOT_THST_EXPO"),
+        REAL,
+        0.0,
+        1.0,
+        mot_thst_expo
+    ),
+    param!(
+        params::MC_BAT_SCALE_EN,
+        INT32,
+        0.0,
+        1.0,
+        mc_bat_scale_en as bool
+    ),
+    param!(
+        ParamId::known("BAT_V_CHARGED"),
+        REAL,
+        3.0,
+        4.5,
+        bat_v_charged
+    ),
+    param!(
+        ParamId::known("BAT_R_INTERNAL"),
+        REAL,
+        0.0,
+        0.5,
+        bat_r_internal
+    ),
+    param!(
+        ParamId::known("BAT_N_CELLS"),
+        INT32,
+        1.0,
+        14.0,
+        bat_n_cells as u8
+    ),
+    param!(
+        ParamId::known("BATT_CAPACITY"),
+        INT32,
+        1.0,
+        1_000_000.0,
+        batt_capacity_mah
+    ),
+    param!(
+        params::GUID_OPTIONS,
+        INT32,
+        0.0,
+        65535.0,
+        guid_options as u32
+    ),
+    param!(params::GUID_TIMEOUT, REAL, 0.1, 5.0, guid_timeout_s),
+    param!(
+        params::RC_OVERRIDE_TIME,
+        REAL,
+        -1.0,
+        120.0,
+        rc_override_time_s
+    ),
+    param!(
+        params::RCMAP_THROTTLE,
+        INT8,
+        1.0,
+        18.0,
+        rcmap_throttle as u8
+    ),
+    param!(params::SYSID_MYGCS, INT16, 1.0, 255.0, sysid_mygcs as u8),
+    param!(
+        ParamId::known("PILOT_SPEED_UP"),
+        INT16,
+        10.0,
+        1000.0,
+        pilot_speed_up_cms
+    ),
+    param!(ParamId::known("SIM_ALT_P"), REAL, 0.0, 5.0, alt_p),
+    param!(ParamId::known("SIM_ALT_I"), REAL, 0.0, 5.0, alt_i),
+    param!(ParamId::known("SIM_ALT_D"), REAL, 0.0, 5.0, alt_d),
+    param!(ParamId::known("SIM_ALT_IMAX"), REAL, 0.0, 1.0, alt_imax),
+];
+
+impl AutopilotParams {
+    /// Every parameter's MAVLink name, in PARAM_REQUEST_LIST order.
+    pub fn names() -> impl Iterator<Item = ParamId> {
+        PARAMS.iter().map(|s| s.id)
+    }
+
+    /// The value of the parameter called `id`, as the protocol reports it.
+    pub fn get(&self, id: &ParamId) -> Option<f64> {
+        spec(id).map(|s| (s.get)(self))
+    }
+
+    /// Sets the parameter called `id`, checking its range (and that an
+    /// integer parameter gets a whole number); returns the value stored.
+    pub fn set(&mut self, id: &ParamId, value: f64) -> Result<f64, AutopilotError> {
+        let s = spec(id).ok_or(AutopilotError::UnknownParam(*id))?;
+        let reject = |reason| AutopilotError::ParamRejected {
+            id: *id,
+            value,
+            reason,
+        };
+        if !value.is_finite() {
+            return Err(reject("not a finite number"));
+        }
+        let value = if s.param_type == REAL {
+            value
+        } else {
+            let whole = value.round();
+            if (value - whole).abs() > 1e-3 {
+                return Err(reject("not a whole number"));
+            }
+            whole
+        };
+        if !(s.min..=s.max).contains(&value) {
+            return Err(reject("out of range"));
+        }
+        (s.set)(self, value);
+        Ok((s.get)(self))
+    }
+}
+
+/// The table index of the parameter called `id`.
+fn index_of(id: &ParamId) -> Option<usize> {
+    PARAMS.iter().position(|s| s.id == *id)
+}
+
+fn spec(id: &ParamId) -> Option<&'static ParamSpec> {
+    index_of(id).map(|i| &PARAMS[i])
+}
+
+/// The parameter protocol: PARAM_REQUEST_LIST, PARAM_REQUEST_READ and
+/// PARAM_SET, each answered with PARAM_VALUE.
+impl AutopilotCore {
+    /// Every parameter, in table order.
+    pub(super) fn param_list(&self) -> Vec<MavMessage> {
+        (0..PARAMS.len()).map(|i| self.param_value_msg(i)).collect()
+    }
+
+    /// The parameter asked for by index, or by name when the index is
+    /// negative; nothing if there is no such parameter.
+    pub(super) fn param_read(&self, r: &PARAM_REQUEST_READ_DATA) -> Vec<MavMessage> {
+        let index = if r.param_index >= 0 {
+            Some(r.param_index as usize).filter(|&i| i < PARAMS.len())
+        } else {
+            ParamId::from_wire(&r.param_id).and_then(|id| index_of(&id))
+        };
+        index.map(|i| self.param_value_msg(i)).into_iter().collect()
+    }
+
+    /// Sets a parameter and echoes the value it holds then (the old one if
+    /// the new one was refused); no echo for an unknown name.
+    pub(super) fn param_set(&mut self, s: &PARAM_SET_DATA) -> Vec<MavMessage> {
+        let Some(id) = ParamId::from_wire(&s.param_id) else {
+            return Vec::new();
+        };
+        let Some(index) = index_of(&id) else {
+            tracing::debug!(%id, "PARAM_SET of an unknown parameter: no echo");
+            return Vec::new();
+        };
+        if let Err(e) = self.params.set(&id, f64::from(s.param_value)) {
+            tracing::debug!("{e}; echoing the old value");
+        }
+        vec![self.param_value_msg(index)]
+    }
+
+    fn param_value_msg(&self, index: usize) -> MavMessage {
+        let s = &PARAMS[index];
+        MavMessage::PARAM_VALUE(PARAM_VALUE_DATA {
+            param_value: (s.get)(&self.params) as f32,
+            param_count: PARAMS.len() as u16,
+            param_index: index as u16,
+            param_id: s.id.to_wire(),
+            param_type: s.param_type,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::link::messages as msgs;
+    use crate::sim::autopilot::test_rig::*;
+
+    fn echoed(replies: &[MavMessage]) -> Option<(String, f32)> {
+        match replies {
+            [] => None,
+            [MavMessage::PARAM_VALUE(v)] => {
+                Some((v.param_id.to_str().unwrap().to_string(), v.param_value))
+            }
+            other => panic!("{other:?}"),
+        }
+    }
+    #[test]
+    fn parameter_protocol() {
+        let mut rig = Rig::new();
+        // List: every parameter, indexed, with the count.
+        let list = rig.send(GCS, msgs::param_request_list(AP));
+        assert_eq!(list.len(), PARAMS.len());
+        for (i, m) in list.iter().enumerate() {
+            let MavMessage::PARAM_VALUE(v) = m else {
+                panic!("{m:?}")
+            };
+            assert_eq!(
+                (usize::from(v.param_index), usize::from(v.param_count)),
+                (i, PARAMS.len())
+            );
+        }
+        let names: Vec<String> = AutopilotParams::names().map(|n| n.to_string()).collect();
+        for required in [
+            "MOT_THST_HOVER",
+            "MOT_BAT_VOLT_MAX",
+            "MOT_BAT_VOLT_MIN",
+            "MC_BAT_SCALE_EN",
+            "BAT_V_CHARGED",
+            "BAT_R_INTERNAL",
+            "GUID_OPTIONS",
+            "GUID_TIMEOUT",
+            "RC_OVERRIDE_TIME",
+            "RCMAP_THROTTLE",
+            "SIM_ALT_P",
+            "SIM_ALT_I",
+            "SIM_ALT_D",
+        ] {
+            assert!(names.iter().any(|n| n == required), "{required} missing");
+        }
+        // Read by name and by index.
+        let read = rig.send(
+            GCS,
+            msgs::param_request_read(AP, &msgs::params::MOT_THST_HOVER),
+        );
+        assert_eq!(echoed(&read), Some(("MOT_THST_HOVER".into(), 0.5)));
+        let by_index = MavMessage::PARAM_REQUEST_READ(PARAM_REQUEST_READ_DATA {
+            param_index: 0,
+            target_system: 1,
+            target_component: 1,
+            param_id: "IGNORED".into(),
+        });
+        assert_eq!(
+            echoed(&rig.send(GCS, by_index)),
+            Some(("MOT_THST_HOVER".into(), 0.5))
+        );
+        let unknown = msgs::param_request_read(AP, &ParamId::new("NO_SUCH").unwrap());
+        assert_eq!(echoed(&rig.send(GCS, unknown)), None);
+        // Set: echo of the new value, which takes effect.
+        let echo = rig.send(COMPANION, set_param("MOT_THST_HOVER", 0.55));
+        assert_eq!(echoed(&echo), Some(("MOT_THST_HOVER".into(), 0.55)));
+        assert_eq!(rig.core.hover_thrust(), 0.55f32 as f64);
+        // Out of range, NaN, or not whole for an integer: the old value.
+        for (name, bad) in [
+            ("MOT_THST_HOVER", 0.95),
+            ("MOT_THST_HOVER", f32::NAN),
+            ("RCMAP_THROTTLE", 3.5),
+            ("RCMAP_THROTTLE", 0.0),
+        ] {
+            let old = rig.core.param(&ParamId::new(name).unwrap()).unwrap() as f32;
+            assert_eq!(
+                echoed(&rig.send(GCS, set_param(name, bad))),
+                Some((name.into(), old))
+            );
+        }
+        // Integer parameters take whole numbers sent as floats.
+        assert_eq!(
+            echoed(&rig.send(GCS, set_param("GUID_OPTIONS", 8.0))),
+            Some(("GUID_OPTIONS".into(), 8.0))
+        );
+        assert_eq!(rig.core.params().guid_options, 8);
+        // Unknown name: no echo at all.
+        assert_eq!(
+            echoed(&rig.send(GCS, set_param("NO_SUCH_PARAM", 1.0))),
+            None
+        );
+        // The scenario API agrees.
+        assert!(matches!(
+            rig.core.set_param(&ParamId::new("NO_SUCH").unwrap(), 1.0),
+            Err(AutopilotError::UnknownParam(_))
+        ));
+        assert_eq!(
+            rig.core.set_param(&msgs::params::MOT_BAT_VOLT_MAX, 16.8),
+            Ok(16.8)
+        );
+    }
+}
