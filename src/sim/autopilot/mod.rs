@@ -29,11 +29,11 @@
 //! ([`AutopilotCore::set_pilot_throttle`], 0 by default) — there is no RC
 //! receiver, so losing the override falls back to that stick.
 //!
-//! One file per job: [`params`] the parameter table and protocol,
-//! [`modes`] arming and flight modes, [`commands`] the MAVLink it accepts,
-//! [`flight`] the altitude loop and the throttle it outputs, [`battery`]
-//! its power-module battery and the sag compensations, [`telemetry`] the
-//! streams it sends.
+//! One file per job: `params` the parameter table and protocol, `modes`
+//! arming and flight modes, `commands` the MAVLink it accepts, `flight`
+//! the altitude loop and the throttle it outputs, `battery` its
+//! power-module battery and the sag compensations, `telemetry` the streams
+//! it sends.
 
 mod battery;
 mod commands;
@@ -191,6 +191,7 @@ pub struct AutopilotCore {
     guided: Option<(GuidedSetpoint, f64)>,
     rc_override: Option<(u16, f64)>,
     pilot_throttle: f64,
+    /// Its battery: charge counted, readings filtered.
     battery: Battery,
     // Output.
     demand: f64,
@@ -327,7 +328,8 @@ impl AutopilotCore {
         }
     }
 
-    // ----- Scenario controls (what a pilot or GCS would do) ------------
+    // ----- Scenario controls (what a pilot or GCS would do; arming and
+    // modes are in `modes`) ---------------------------------------------
 
     /// The own loop's altitude target, m above home (ALT_HOLD, and guided
     /// while it holds altitude itself). Non-finite values are ignored.

@@ -112,135 +112,75 @@ const INT8: MavParamType = MavParamType::MAV_PARAM_TYPE_INT8;
 const INT16: MavParamType = MavParamType::MAV_PARAM_TYPE_INT16;
 const INT32: MavParamType = MavParamType::MAV_PARAM_TYPE_INT32;
 
-/// One [`ParamSpec`] row for the field `$field`: an `f64` field as it is,
-/// `as bool` or `as` an integer type for the others.
+impl ParamSpec {
+    const fn new(
+        id: ParamId,
+        param_type: MavParamType,
+        (min, max): (f64, f64),
+        get: fn(&AutopilotParams) -> f64,
+        set: fn(&mut AutopilotParams, f64),
+    ) -> Self {
+        Self {
+            id,
+            param_type,
+            min,
+            max,
+            get,
+            set,
+        }
+    }
+}
+
+/// One [`ParamSpec`] for the field `$field` and its accessors: an `f64`
+/// field as it is, `as bool` or `as` an integer type for the others.
 macro_rules! param {
-    ($id:expr, $type:expr, $min:expr, $max:expr, $field:ident) => {
-        ParamSpec {
-            id: $id,
-            param_type: $type,
-            min: $min,
-            max: $max,
-            get: |p| p.$field,
-            set: |p, v| p.$field = v,
-        }
+    ($id:expr, $type:expr, $range:expr, $field:ident) => {
+        ParamSpec::new($id, $type, $range, |p| p.$field, |p, v| p.$field = v)
     };
-    ($id:expr, $type:expr, $min:expr, $max:expr, $field:ident as bool) => {
-        ParamSpec {
-            id: $id,
-            param_type: $type,
-            min: $min,
-            max: $max,
-            get: |p| f64::from(u8::from(p.$field)),
-            set: |p, v| p.$field = v != 0.0,
-        }
+    ($id:expr, $type:expr, $range:expr, $field:ident as bool) => {
+        ParamSpec::new(
+            $id,
+            $type,
+            $range,
+            |p| f64::from(u8::from(p.$field)),
+            |p, v| p.$field = v != 0.0,
+        )
     };
-    ($id:expr, $type:expr, $min:expr, $max:expr, $field:ident as $int:ty) => {
-        ParamSpec {
-            id: $id,
-            param_type: $type,
-            min: $min,
-            max: $max,
-            get: |p| f64::from(p.$field),
-            set: |p, v| p.$field = v as $int,
-        }
+    ($id:expr, $type:expr, $range:expr, $field:ident as $int:ty) => {
+        ParamSpec::new(
+            $id,
+            $type,
+            $range,
+            |p| f64::from(p.$field),
+            |p, v| p.$field = v as $int,
+        )
     };
 }
 
-/// The parameter table, in PARAM_REQUEST_LIST order.
+/// The parameter table, in PARAM_REQUEST_LIST order: name, wire type,
+/// accepted range, field.
+#[rustfmt::skip]
 const PARAMS: &[ParamSpec] = &[
-    param!(
-        params::MOT_THST_HOVER,
-        REAL,
-        HOVER_RANGE.0,
-        HOVER_RANGE.1,
-        mot_thst_hover
-    ),
-    param!(
-        params::MOT_HOVER_LEARN,
-        INT8,
-        0.0,
-        2.0,
-        mot_hover_learn as u8
-    ),
-    param!(params::MOT_BAT_VOLT_MAX, REAL, 0.0, 100.0, mot_bat_volt_max),
-    param!(params::MOT_BAT_VOLT_MIN, REAL, 0.0, 100.0, mot_bat_volt_min),
-    param!(
-        ParamId::known("MOT_THST_EXPO"),
-        REAL,
-        0.0,
-        1.0,
-        mot_thst_expo
-    ),
-    param!(
-        params::MC_BAT_SCALE_EN,
-        INT32,
-        0.0,
-        1.0,
-        mc_bat_scale_en as bool
-    ),
-    param!(
-        ParamId::known("BAT_V_CHARGED"),
-        REAL,
-        3.0,
-        4.5,
-        bat_v_charged
-    ),
-    param!(
-        ParamId::known("BAT_R_INTERNAL"),
-        REAL,
-        0.0,
-        0.5,
-        bat_r_internal
-    ),
-    param!(
-        ParamId::known("BAT_N_CELLS"),
-        INT32,
-        1.0,
-        14.0,
-        bat_n_cells as u8
-    ),
-    param!(
-        ParamId::known("BATT_CAPACITY"),
-        INT32,
-        1.0,
-        1_000_000.0,
-        batt_capacity_mah
-    ),
-    param!(
-        params::GUID_OPTIONS,
-        INT32,
-        0.0,
-        65535.0,
-        guid_options as u32
-    ),
-    param!(params::GUID_TIMEOUT, REAL, 0.1, 5.0, guid_timeout_s),
-    param!(
-        params::RC_OVERRIDE_TIME,
-        REAL,
-        -1.0,
-        120.0,
-        rc_override_time_s
-    ),
-    param!(
-        params::RCMAP_THROTTLE,
-        INT8,
-        1.0,
-        18.0,
-        rcmap_throttle as u8
-    ),
-    param!(params::SYSID_MYGCS, INT16, 1.0, 255.0, sysid_mygcs as u8),
-    param!(
-        ParamId::known("PILOT_SPEED_UP"),
-        INT16,
-        10.0,
-        1000.0,
-        pilot_speed_up_cms
-    ),
-    param!(ParamId::known("SIM_ALT_P"), REAL, 0.0, 5.0, alt_p),
-    param!(ParamId::known("SIM_ALT_I"), REAL, 0.0, 5.0, alt_i),
-    param!(ParamId::known("SIM_ALT_D"), REAL, 0.0, 5.0, alt_d),
-    param!(ParamId::known("SIM_ALT_IMAX"), REAL, 0.0, 1.0, alt_imax),
+    param!(params::MOT_THST_HOVER, REAL, HOVER_RANGE, mot_thst_hover),
+    param!(params::MOT_HOVER_LEARN, INT8, (0.0, 2.0), mot_hover_learn as u8),
+    param!(params::MOT_BAT_VOLT_MAX, REAL, (0.0, 100.0), mot_bat_volt_max),
+    param!(params::MOT_BAT_VOLT_MIN, REAL, (0.0, 100.0), mot_bat_volt_min),
+    param!(ParamId::known("MOT_THST_EXPO"), REAL, (0.0, 1.0), mot_thst_expo),
+    param!(params::MC_BAT_SCALE_EN, INT32, (0.0, 1.0), mc_bat_scale_en as bool),
+    param!(ParamId::known("BAT_V_CHARGED"), REAL, (3.0, 4.5), bat_v_charged),
+    param!(ParamId::known("BAT_R_INTERNAL"), REAL, (0.0, 0.5), bat_r_internal),
+    param!(ParamId::known("BAT_N_CELLS"), INT32, (1.0, 14.0), bat_n_cells as u8),
+    param!(ParamId::known("BATT_CAPACITY"), INT32, (1.0, 1_000_000.0), batt_capacity_mah),
+    param!(params::GUID_OPTIONS, INT32, (0.0, 65535.0), guid_options as u32),
+    param!(params::GUID_TIMEOUT, REAL, (0.1, 5.0), guid_timeout_s),
+    param!(params::RC_OVERRIDE_TIME, REAL, (-1.0, 120.0), rc_override_time_s),
+    param!(params::RCMAP_THROTTLE, INT8, (1.0, 18.0), rcmap_throttle as u8),
+    param!(params::SYSID_MYGCS, INT16, (1.0, 255.0), sysid_mygcs as u8),
+    param!(ParamId::known("PILOT_SPEED_UP"), INT16, (10.0, 1000.0), pilot_speed_up_cms),
+    param!(ParamId::known("SIM_ALT_P"), REAL, (0.0, 5.0), alt_p),
+    param!(ParamId::known("SIM_ALT_I"), REAL, (0.0, 5.0), alt_i),
+    param!(ParamId::known("SIM_ALT_D"), REAL, (0.0, 5.0), alt_d),
+    param!(ParamId::known("SIM_ALT_IMAX"), REAL, (0.0, 1.0), alt_imax),
 ];
 
 impl AutopilotParams {
