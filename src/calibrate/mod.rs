@@ -1,15 +1,15 @@
-//! Pack calibration from logs (PAPER-NOTES.md sections 5 and 7): what the
-//! paper did by hand in MATLAB. A constant-throttle discharge gives the
-//! thrust curve and kb(SOC) ([`discharge`]), a square-wave discharge the
+//! Pack calibration from logs: what the paper did by hand in MATLAB. A
+//! constant-throttle discharge gives the thrust curve and kb(SOC)
+//! ([`discharge`]), a square-wave discharge the
 //! OCV→SOC table ([`ocv`]), a discharge to the end of the pack its capacity
 //! and state of health ([`capacity`]). Results are written into a copy of a
 //! base profile ([`write`](mod@write)) that every other command loads. [`plot`] draws
 //! the fits and plots logs (`socpilot plot`).
 //!
-//! Pure logic over parsed samples; [`cli`] is the thin command glue.
+//! Pure logic over parsed samples; the commands' glue is in
+//! `crate::cli`.
 
 pub mod capacity;
-pub mod cli;
 pub mod discharge;
 pub mod fit;
 pub mod log;

@@ -26,7 +26,6 @@
 use std::fs::File;
 use std::io::{self, BufWriter, IsTerminal, Write};
 use std::path::{Path, PathBuf};
-use std::process::ExitCode;
 use std::time::Duration;
 
 use mavlink::dialects::common::MavType;
@@ -91,7 +90,8 @@ fn parse_seconds(s: &str) -> Result<f64, String> {
     }
 }
 
-/// Why the monitor stopped with an error.
+/// Why the monitor stopped with an error; `cli::exit` gives each its exit
+/// code.
 #[derive(Debug, thiserror::Error)]
 pub enum MonitorError {
     #[error("cannot open {endpoint}: {reason}")]
@@ -108,18 +108,6 @@ pub enum MonitorError {
     Start(#[source] io::Error),
     #[error(transparent)]
     Table(#[from] TableError),
-}
-
-impl MonitorError {
-    /// The process exit code: 69 (EX_UNAVAILABLE) for an endpoint that
-    /// cannot be opened, 2 for a bad argument, 1 otherwise.
-    pub fn exit_code(&self) -> u8 {
-        match self {
-            Self::Open { .. } => crate::cli::EXIT_UNAVAILABLE,
-            Self::Table(_) => 2,
-            _ => 1,
-        }
-    }
 }
 
 /// The CSV log: a temporary file beside the target, renamed into place by
@@ -264,18 +252,8 @@ impl Outputs {
 }
 
 /// Runs `socpilot monitor` until a signal, `--count`, `--duration-s` or a
-/// closed stdout; prints any error and returns the exit code.
-pub fn run(args: &MonitorArgs) -> ExitCode {
-    match run_to_end(args) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("socpilot: monitor: {e}");
-            ExitCode::from(e.exit_code())
-        }
-    }
-}
-
-fn run_to_end(args: &MonitorArgs) -> Result<(), MonitorError> {
+/// closed stdout (the command line maps the error to an exit code).
+pub fn run(args: &MonitorArgs) -> Result<(), MonitorError> {
     let table = Table::new(args.stale_after_s)?;
     let mode = if args.json {
         Mode::Json

@@ -1,25 +1,25 @@
-//! `socpilot calibrate …` and `socpilot plot`: argument structs and the
-//! thin glue from them to the library. Everything is computed first and
-//! the output files are renamed into place only when all succeeded.
+//! `socpilot calibrate discharge|ocv|capacity`: argument structs and the
+//! thin glue from them to the calibration library ([`crate::calibrate`]).
+//! Everything is computed first and the output files are renamed into
+//! place only when all succeeded.
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
-use std::process::ExitCode;
 
 use clap::Subcommand;
 
+use super::output::{StdoutError, emit};
 use crate::battery::profile::Profile;
-
-use super::CalibrateError;
-use super::capacity::{self, CapacityOptions};
-use super::discharge::{
+use crate::calibrate::CalibrateError;
+use crate::calibrate::capacity::{self, CapacityOptions};
+use crate::calibrate::discharge::{
     CapacitySource, DischargeOptions, FLOWN_FROM_PCT, FULL_WINDOW_S, FULL_WINDOW_SOC_PCT,
     Normalise, fit_discharge,
 };
-use super::log::Samples;
-use super::ocv::{OcvOptions, fit_ocv};
-use super::plot::{self, check_extension};
-use super::write::{self, Pending, commit, resolve_base};
+use crate::calibrate::log::Samples;
+use crate::calibrate::ocv::{OcvOptions, fit_ocv};
+use crate::calibrate::plot::{self, check_extension};
+use crate::calibrate::write::{self, Pending, commit, resolve_base};
 
 /// `socpilot calibrate` subcommands.
 #[derive(Debug, Subcommand)]
@@ -150,46 +150,37 @@ pub struct CapacityArgs {
     pub plot: Option<PathBuf>,
 }
 
-/// `socpilot plot` options.
-#[derive(Debug, clap::Args)]
-pub struct PlotArgs {
-    /// A sim (`sim --csv`) or monitor (`monitor --csv`) log.
-    #[arg(value_name = "LOG.csv")]
-    pub log: PathBuf,
-    /// The figure (.svg or .png).
-    #[arg(short = 'o', long = "output", value_name = "FILE.svg")]
-    pub output: PathBuf,
-    /// More numeric columns to draw, each in its own panel.
-    #[arg(long = "column", value_name = "NAME")]
-    pub columns: Vec<String>,
-    /// Title (default: the log's file name).
-    #[arg(long)]
-    pub title: Option<String>,
+/// Why `socpilot calibrate …` or `socpilot plot` failed; `what` names the
+/// command in the message.
+#[derive(Debug, thiserror::Error)]
+pub enum CalibrateCmdError {
+    #[error("{what}: {source}")]
+    Failed {
+        what: &'static str,
+        #[source]
+        source: CalibrateError,
+    },
+    #[error(transparent)]
+    Stdout(#[from] StdoutError),
 }
 
 /// Runs a `socpilot calibrate` subcommand.
-pub fn run(cmd: &CalibrateCommand) -> ExitCode {
-    let (name, result) = match cmd {
-        CalibrateCommand::Discharge(a) => ("discharge", discharge(a)),
-        CalibrateCommand::Ocv(a) => ("ocv", ocv(a)),
-        CalibrateCommand::Capacity(a) => ("capacity", capacity_cmd(a)),
+pub(super) fn run(cmd: &CalibrateCommand) -> Result<(), CalibrateCmdError> {
+    let (what, result) = match cmd {
+        CalibrateCommand::Discharge(a) => ("calibrate discharge", discharge(a)),
+        CalibrateCommand::Ocv(a) => ("calibrate ocv", ocv(a)),
+        CalibrateCommand::Capacity(a) => ("calibrate capacity", capacity_cmd(a)),
     };
-    finish(&format!("calibrate {name}"), result)
+    finish(what, result)
 }
 
-/// Runs `socpilot plot`.
-pub fn run_plot(args: &PlotArgs) -> ExitCode {
-    finish("plot", plot_log(args))
-}
-
-fn finish(what: &str, result: Result<String, CalibrateError>) -> ExitCode {
-    match result {
-        Ok(text) => crate::cli::emit(&text),
-        Err(e) => {
-            eprintln!("socpilot: {what}: {e}");
-            ExitCode::from(e.exit_code())
-        }
-    }
+/// Prints the report of a calibration or a plot, or names `what` failed.
+pub(super) fn finish(
+    what: &'static str,
+    result: Result<String, CalibrateError>,
+) -> Result<(), CalibrateCmdError> {
+    let text = result.map_err(|source| CalibrateCmdError::Failed { what, source })?;
+    Ok(emit(&text)?)
 }
 
 fn usage(msg: String) -> CalibrateError {
@@ -251,7 +242,8 @@ fn check_outputs(output: Option<&Path>, plot: Option<&Path>) -> Result<(), Calib
     Ok(())
 }
 
-fn log_name(path: &Path) -> String {
+/// The log's file name, for titles and profile headers.
+pub(super) fn log_name(path: &Path) -> String {
     path.file_name().map_or_else(
         || path.display().to_string(),
         |n| n.to_string_lossy().into(),
@@ -691,44 +683,5 @@ fn capacity_cmd(a: &CapacityArgs) -> Result<String, CalibrateError> {
         let _ = writeln!(out, "plot: {}", p.display());
     }
     commit(pending)?;
-    Ok(out)
-}
-
-fn plot_log(a: &PlotArgs) -> Result<String, CalibrateError> {
-    check_extension(&a.output)?;
-    let cols = plot::read_log(&a.log, &a.columns)?;
-    let title = a.title.clone().unwrap_or_else(|| log_name(&a.log));
-    let p = plot::log_figure(&cols, &a.columns, &title);
-    if p.figure.panels.is_empty() {
-        return Err(super::log::LogError::Unusable {
-            path: a.log.display().to_string(),
-            what: format!(
-                "no known column with varying values to plot ({} rows; skipped: {})",
-                p.rows,
-                if p.skipped.is_empty() {
-                    "none found".to_string()
-                } else {
-                    p.skipped.join(", ")
-                }
-            ),
-        }
-        .into());
-    }
-    let pending = plot::render(&p.figure, &a.output)?;
-    let mut out = format!(
-        "plot: {} ({} rows{}; drew {})\n",
-        a.output.display(),
-        p.rows,
-        if p.groups > 1 {
-            format!(", {} batteries", p.groups)
-        } else {
-            String::new()
-        },
-        p.drawn.join(", ")
-    );
-    if !p.skipped.is_empty() {
-        let _ = writeln!(out, "skipped: {}", p.skipped.join(", "));
-    }
-    commit(vec![pending])?;
     Ok(out)
 }

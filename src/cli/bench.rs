@@ -1,0 +1,180 @@
+//! `socpilot bench accuracy|latency|soak`: the benchmarks on simulated
+//! data, printed as a table or JSON.
+
+use clap::Subcommand;
+use serde::Serialize;
+
+use super::output::{StdoutError, emit};
+use crate::bench::accuracy::{self, AccuracyConfig};
+use crate::bench::latency::{self, LatencyConfig, LatencyError};
+use crate::sim::realtime::RealtimeError;
+use crate::sim::soak::{self, SoakOptions};
+
+#[derive(Debug, Subcommand)]
+pub enum BenchWhich {
+    /// SOC accuracy of socpilot against coulomb counting and a PX4-style
+    /// blend, on simulated 4S discharges.
+    Accuracy {
+        /// Seed of the sensor noise.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Sample rate of the simulated front-end.
+        #[arg(long, default_value_t = 50.0)]
+        rate_hz: f64,
+        /// True SOC of the pack at the start (the benchmark's figure is
+        /// from a full pack).
+        #[arg(long, default_value_t = 100.0)]
+        start_soc: f64,
+        /// Print JSON instead of a table.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Latency from a sample to its BATTERY_STATUS on the wire: the
+    /// service on the simulated chip, a ground station on loopback UDP.
+    Latency {
+        /// Seconds to measure (after 2 s of warm-up).
+        #[arg(long, default_value_t = 30.0)]
+        duration_s: f64,
+        /// Sampler rate.
+        #[arg(long, default_value_t = 512.0)]
+        rate_hz: f64,
+        /// BATTERY_STATUS rate.
+        #[arg(long, default_value_t = 10.0)]
+        battery_hz: f64,
+        /// Print JSON instead of a table.
+        #[arg(long)]
+        json: bool,
+    },
+    /// The soak: the service flying the real-time SITL for hours of
+    /// simulated time with I2C faults injected at random; per fault class
+    /// the stop and recovery times, SOC continuity, memory and descriptors.
+    Soak {
+        /// Simulated minutes to fly.
+        #[arg(long, default_value_t = 120.0)]
+        sim_min: f64,
+        /// Simulated seconds per wall second.
+        #[arg(long, default_value_t = crate::sim::realtime::DEFAULT_SPEEDUP)]
+        speedup: f64,
+        /// Seed of the world and of the fault plan.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Mean simulated seconds between faults.
+        #[arg(long, default_value_t = 60.0)]
+        mean_gap_s: f64,
+        /// Print JSON (every fault's record) instead of the table.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+/// Why a benchmark did not print its figures.
+#[derive(Debug, thiserror::Error)]
+pub enum BenchError {
+    /// A bad `--rate-hz` or `--start-soc` (exit 2).
+    #[error("{0}")]
+    Usage(String),
+    #[error("bench latency: {0}")]
+    Latency(#[source] LatencyError),
+    /// The soak's options do not make a soak (exit 2).
+    #[error("bench soak: {0}")]
+    SoakSetup(#[source] RealtimeError),
+    #[error("bench soak: {0}")]
+    Soak(#[source] RealtimeError),
+    #[error("{0}")]
+    Json(#[source] serde_json::Error),
+    #[error(transparent)]
+    Stdout(#[from] StdoutError),
+}
+
+/// Runs `socpilot bench …`.
+pub(super) fn run(which: &BenchWhich) -> Result<(), BenchError> {
+    match *which {
+        BenchWhich::Accuracy {
+            seed,
+            rate_hz,
+            start_soc,
+            json,
+        } => bench_accuracy(seed, rate_hz, start_soc, json),
+        BenchWhich::Latency {
+            duration_s,
+            rate_hz,
+            battery_hz,
+            json,
+        } => bench_latency(duration_s, rate_hz, battery_hz, json),
+        BenchWhich::Soak {
+            sim_min,
+            speedup,
+            seed,
+            mean_gap_s,
+            json,
+        } => bench_soak(sim_min, speedup, seed, mean_gap_s, json),
+    }
+}
+
+/// Prints `report` as pretty JSON, or `table` when JSON was not asked.
+fn print<T: Serialize>(
+    report: &T,
+    json: bool,
+    table: impl FnOnce(&T) -> String,
+) -> Result<(), BenchError> {
+    let text = if json {
+        serde_json::to_string_pretty(report).map_err(BenchError::Json)? + "\n"
+    } else {
+        table(report)
+    };
+    Ok(emit(&text)?)
+}
+
+fn bench_latency(
+    duration_s: f64,
+    rate_hz: f64,
+    battery_hz: f64,
+    json: bool,
+) -> Result<(), BenchError> {
+    let cfg = LatencyConfig {
+        duration_s,
+        sample_rate_hz: rate_hz,
+        battery_status_hz: battery_hz,
+    };
+    let r = latency::run(&cfg).map_err(BenchError::Latency)?;
+    print(&r, json, latency::render)
+}
+
+fn bench_soak(
+    sim_min: f64,
+    speedup: f64,
+    seed: u64,
+    mean_gap_s: f64,
+    json: bool,
+) -> Result<(), BenchError> {
+    let opts =
+        SoakOptions::hover(sim_min, speedup, seed, mean_gap_s).map_err(BenchError::SoakSetup)?;
+    let (r, _) = soak::run(&opts).map_err(BenchError::Soak)?;
+    print(&r, json, soak::format_report)
+}
+
+fn bench_accuracy(seed: u64, rate_hz: f64, start_soc: f64, json: bool) -> Result<(), BenchError> {
+    if !(rate_hz.is_finite() && (1.0..=1000.0).contains(&rate_hz)) {
+        return Err(BenchError::Usage(format!(
+            "--rate-hz must be between 1 and 1000, got {rate_hz}"
+        )));
+    }
+    if !(start_soc.is_finite() && (20.0..=100.0).contains(&start_soc)) {
+        return Err(BenchError::Usage(format!(
+            "--start-soc must be between 20 and 100, got {start_soc}"
+        )));
+    }
+    let cfg = AccuracyConfig {
+        seed,
+        sample_rate_hz: rate_hz,
+        start_soc_pct: start_soc,
+        ..AccuracyConfig::default()
+    };
+    let results = accuracy::run_all(&cfg);
+    print(&results, json, |results| {
+        format!(
+            "{}sensor: +5 % current gain, +0.2 A offset, 10-bit ADC; pack: R x1.2, C x0.8, OCV +5 mV/cell; {rate_hz} Hz, seed {seed}\n",
+            accuracy::render_table(results, &cfg)
+        )
+    })
+}

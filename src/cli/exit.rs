@@ -1,0 +1,132 @@
+//! The one place that maps errors to exit codes, sysexits-style as the
+//! README's "Exit codes" paragraph says: 0 success, 2 bad arguments, 65 a
+//! log that cannot be used, 66 a log that cannot be read, 69 a device,
+//! endpoint or signing key that cannot be used, 73 a state directory or an
+//! output that cannot be written, 78 a bad configuration or profile; 1 for
+//! anything else (standard output, the runtime, a run that failed).
+
+use super::CliError;
+use super::bench::BenchError;
+use super::calibrate::CalibrateCmdError;
+use super::config::ConfigCmdError;
+use super::probe::ProbeError;
+use super::profiles::ProfilesError;
+use super::run::RunError;
+use super::sim::SimError;
+use crate::calibrate::CalibrateError;
+use crate::calibrate::log::LogError;
+use crate::daemon::service::DaemonError;
+use crate::monitor::command::MonitorError;
+use crate::sim::realtime::RealtimeError;
+
+/// Anything else: standard output, the runtime, a run that failed.
+pub const FAILURE: u8 = 1;
+/// A bad command-line value (as clap's own usage errors).
+pub const USAGE: u8 = 2;
+/// sysexits' EX_DATAERR: the log (or what it implies) is unusable.
+pub const DATAERR: u8 = 65;
+/// sysexits' EX_NOINPUT: the log cannot be opened or read.
+pub const NOINPUT: u8 = 66;
+/// sysexits' EX_UNAVAILABLE: the bus, the device, the endpoint or the
+/// signing key is not there or not usable.
+pub const UNAVAILABLE: u8 = 69;
+/// sysexits' EX_CANTCREAT: an output file or the state directory cannot be
+/// written.
+pub const CANTCREAT: u8 = 73;
+/// sysexits' EX_CONFIG: the configuration or a profile is wrong.
+pub const CONFIG: u8 = 78;
+
+/// The process exit code for `e`.
+pub fn code(e: &CliError) -> u8 {
+    match e {
+        CliError::Config(e) => match e {
+            ConfigCmdError::Invalid(_) => CONFIG,
+            ConfigCmdError::Show(_) | ConfigCmdError::Stdout(_) => FAILURE,
+        },
+        CliError::Profiles(e) => match e {
+            ProfilesError::Invalid(_) => CONFIG,
+            ProfilesError::Stdout(_) => FAILURE,
+        },
+        CliError::Bench(e) => bench(e),
+        CliError::Probe(e) => probe(e),
+        CliError::Sim(e) => sim(e),
+        CliError::Calibrate(e) => match e {
+            CalibrateCmdError::Failed { source, .. } => calibrate(source),
+            CalibrateCmdError::Stdout(_) => FAILURE,
+        },
+        CliError::Monitor(e) => monitor(&e.0),
+        CliError::Run(e) => match e {
+            RunError::Config(_) => CONFIG,
+            RunError::Runtime(_) => FAILURE,
+            RunError::Daemon(e) => daemon(e),
+        },
+    }
+}
+
+fn bench(e: &BenchError) -> u8 {
+    use crate::bench::latency::LatencyError;
+    match e {
+        BenchError::Usage(_)
+        | BenchError::Latency(LatencyError::Invalid(_))
+        | BenchError::SoakSetup(_)
+        | BenchError::Soak(RealtimeError::Speedup(_) | RealtimeError::Invalid(_)) => USAGE,
+        BenchError::Latency(_)
+        | BenchError::Soak(_)
+        | BenchError::Json(_)
+        | BenchError::Stdout(_) => FAILURE,
+    }
+}
+
+fn probe(e: &ProbeError) -> u8 {
+    match e {
+        ProbeError::Config(_) | ProbeError::Channels => CONFIG,
+        ProbeError::Open(_) | ProbeError::NoAnswer { .. } | ProbeError::NoReading { .. } => {
+            UNAVAILABLE
+        }
+        ProbeError::Closed(_) => FAILURE,
+    }
+}
+
+fn sim(e: &SimError) -> u8 {
+    match e {
+        SimError::Settings(_) => CONFIG,
+        SimError::Usage(_)
+        | SimError::Scenario(_)
+        | SimError::Realtime(RealtimeError::Scenario(_) | RealtimeError::Speedup(_)) => USAGE,
+        SimError::Listen(_) | SimError::Signing(_) | SimError::Realtime(_) => UNAVAILABLE,
+        SimError::Endpoint(_)
+        | SimError::Runtime(_)
+        | SimError::Csv(_)
+        | SimError::Plot(_)
+        | SimError::Json(_)
+        | SimError::Stdout(_) => FAILURE,
+    }
+}
+
+fn calibrate(e: &CalibrateError) -> u8 {
+    match e {
+        CalibrateError::Log(LogError::Unreadable { .. }) => NOINPUT,
+        CalibrateError::Log(_)
+        | CalibrateError::NotInvertible { .. }
+        | CalibrateError::InvalidResult { .. } => DATAERR,
+        CalibrateError::Base { .. } => CONFIG,
+        CalibrateError::Write { .. } => CANTCREAT,
+        CalibrateError::Usage(_) => USAGE,
+    }
+}
+
+fn monitor(e: &MonitorError) -> u8 {
+    match e {
+        MonitorError::Open { .. } => UNAVAILABLE,
+        MonitorError::Table(_) => USAGE,
+        MonitorError::Csv { .. } | MonitorError::Stdout(_) | MonitorError::Start(_) => FAILURE,
+    }
+}
+
+fn daemon(e: &DaemonError) -> u8 {
+    match e {
+        DaemonError::State(_) => CANTCREAT,
+        // The sensor, the links, the signing key, the service thread.
+        _ => UNAVAILABLE,
+    }
+}
