@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use clap::Subcommand;
 
 use super::output::{StdoutError, emit};
-use crate::battery::profile::Profile;
+use crate::battery::profile::{Profile, ProfileSpec};
 use crate::calibrate::CalibrateError;
 use crate::calibrate::capacity::{self, CapacityOptions};
 use crate::calibrate::discharge::{
@@ -18,7 +18,7 @@ use crate::calibrate::discharge::{
 };
 use crate::calibrate::log::Samples;
 use crate::calibrate::ocv::{OcvOptions, fit_ocv};
-use crate::calibrate::plot::{self, check_extension};
+use crate::calibrate::plot::{self, Figure, check_extension};
 use crate::calibrate::write::{self, Pending, commit, resolve_base};
 
 /// `socpilot calibrate` subcommands.
@@ -58,7 +58,23 @@ pub struct LogArgs {
     pub cutoff_v_per_cell: Option<f64>,
 }
 
+/// What `calibrate discharge` and `calibrate ocv` write: a profile and a
+/// figure, each wanted or not.
 #[derive(Debug, clap::Args)]
+pub struct ProfileOutputs {
+    /// Name of the written profile (default: the base's).
+    #[arg(long)]
+    pub name: Option<String>,
+    /// Write the calibrated profile here.
+    #[arg(short = 'o', long = "output", value_name = "FILE")]
+    pub output: Option<PathBuf>,
+    /// Draw the data and the fits (.svg or .png).
+    #[arg(long, value_name = "FILE")]
+    pub plot: Option<PathBuf>,
+}
+
+#[derive(Debug, clap::Args)]
+#[command(mut_arg("plot", |a| a.help("Draw the data and fits (.svg or .png), like the paper's Figs. 17–19")))]
 pub struct DischargeArgs {
     #[command(flatten)]
     pub log: LogArgs,
@@ -95,18 +111,15 @@ pub struct DischargeArgs {
     /// Rows with more current than this are the discharge, A.
     #[arg(long, value_name = "A", default_value_t = 1.0)]
     pub min_current_a: f64,
-    /// Name of the written profile (default: the base's).
-    #[arg(long)]
-    pub name: Option<String>,
-    /// Write the calibrated profile here.
-    #[arg(short = 'o', long = "output", value_name = "FILE")]
-    pub output: Option<PathBuf>,
-    /// Draw the data and fits (.svg or .png), like the paper's Figs. 17–19.
-    #[arg(long, value_name = "FILE")]
-    pub plot: Option<PathBuf>,
+    #[command(flatten)]
+    pub out: ProfileOutputs,
 }
 
 #[derive(Debug, clap::Args)]
+#[command(
+    mut_arg("output", |a| a.help("Write the profile with the new OCV table here")),
+    mut_arg("plot", |a| a.help("Draw the rests and the table (.svg or .png), like the paper's Fig. 25")),
+)]
 pub struct OcvArgs {
     #[command(flatten)]
     pub log: LogArgs,
@@ -123,15 +136,8 @@ pub struct OcvArgs {
     /// circuit's RC pairs still hold (the paper's plain reading).
     #[arg(long)]
     pub no_rc_correction: bool,
-    /// Name of the written profile (default: the base's).
-    #[arg(long)]
-    pub name: Option<String>,
-    /// Write the profile with the new OCV table here.
-    #[arg(short = 'o', long = "output", value_name = "FILE")]
-    pub output: Option<PathBuf>,
-    /// Draw the rests and the table (.svg or .png), like the paper's Fig. 25.
-    #[arg(long, value_name = "FILE")]
-    pub plot: Option<PathBuf>,
+    #[command(flatten)]
+    pub out: ProfileOutputs,
 }
 
 #[derive(Debug, clap::Args)]
@@ -254,10 +260,7 @@ fn cutoff_v(a: &LogArgs, base: &Profile) -> f64 {
     a.cutoff_v_per_cell.unwrap_or(base.spec.cell_v_min) * f64::from(base.cells())
 }
 
-fn renamed(
-    base: &Profile,
-    name: Option<&str>,
-) -> Result<crate::battery::profile::ProfileSpec, CalibrateError> {
+fn renamed(base: &Profile, name: Option<&str>) -> Result<ProfileSpec, CalibrateError> {
     let mut spec = base.spec.clone();
     if let Some(n) = name {
         if n.trim().is_empty() {
@@ -279,9 +282,9 @@ fn discharge(a: &DischargeArgs) -> Result<String, CalibrateError> {
     {
         return Err(usage(format!("--throttle must be 0.05 to 1, got {t}")));
     }
-    check_outputs(a.output.as_deref(), a.plot.as_deref())?;
+    check_outputs(a.out.output.as_deref(), a.out.plot.as_deref())?;
     let base = resolve_base(Some(&a.log.base))?;
-    let spec = renamed(&base, a.name.as_deref())?;
+    let spec = renamed(&base, a.out.name.as_deref())?;
     let samples = Samples::read_path(&a.log.log, true)?;
     let opts = DischargeOptions {
         start_soc_pct: a.log.start_soc,
@@ -318,15 +321,7 @@ fn discharge(a: &DischargeArgs) -> Result<String, CalibrateError> {
     }
     let new_spec = write::with_discharge(&spec, &fit, curve_throttle, &name);
 
-    let mut out = String::new();
-    let _ = writeln!(
-        out,
-        "calibrate discharge: {} (base {}, {}S{}P)",
-        a.log.log.display(),
-        base.name(),
-        base.cells(),
-        base.spec.packs_parallel
-    );
+    let mut out = headline("discharge", &a.log, &base);
     let _ = writeln!(
         out,
         "log: {} rows; {} fitted (current above {} A, SOC 0–100 %), SOC {:.1} to {:.1} %{}{}",
@@ -455,21 +450,49 @@ fn discharge(a: &DischargeArgs) -> Result<String, CalibrateError> {
          (base {}): kb and thrust_curve calibrated, every other field the base's.",
         base.name()
     );
+    let title = title("discharge", &name, &base);
+    write_outputs(out, &a.out, &new_spec, &header, &name, || {
+        plot::discharge_figure(&fit, &base, &title)
+    })
+}
+
+/// Renders the profile (`-o`) and the figure (`--plot`), says what they
+/// are in `out`, and renames them into place only when both are ready.
+fn write_outputs(
+    mut out: String,
+    to: &ProfileOutputs,
+    spec: &ProfileSpec,
+    header: &str,
+    log_name: &str,
+    figure: impl FnOnce() -> Figure,
+) -> Result<String, CalibrateError> {
     let mut pending = Vec::new();
-    if let Some(o) = &a.output {
-        let text = write::render(&new_spec, &header, &name)?;
+    if let Some(o) = &to.output {
+        let text = write::render(spec, header, log_name)?;
         pending.push(Pending::with_text(o, &text)?);
     }
-    if let Some(p) = &a.plot {
-        let title = format!("calibrate discharge: {name} (base {})", base.name());
-        pending.push(plot::render(
-            &plot::discharge_figure(&fit, &base, &title),
-            p,
-        )?);
+    if let Some(p) = &to.plot {
+        pending.push(plot::render(&figure(), p)?);
     }
-    describe_outputs(&mut out, &pending, &new_spec.name);
+    describe_outputs(&mut out, &pending, &spec.name);
     commit(pending)?;
     Ok(out)
+}
+
+/// The first line of a calibration's report.
+fn headline(what: &str, a: &LogArgs, base: &Profile) -> String {
+    format!(
+        "calibrate {what}: {} (base {}, {}S{}P)\n",
+        a.log.display(),
+        base.name(),
+        base.cells(),
+        base.spec.packs_parallel
+    )
+}
+
+/// A calibration figure's title.
+fn title(what: &str, log_name: &str, base: &Profile) -> String {
+    format!("calibrate {what}: {log_name} (base {})", base.name())
 }
 
 fn describe_outputs(out: &mut String, pending: &[Pending], profile: &str) {
@@ -495,9 +518,9 @@ fn ocv(a: &OcvArgs) -> Result<String, CalibrateError> {
     check_positive("--capacity-mah", a.capacity_mah)?;
     check_positive("--rest-current-a", Some(a.rest_current_a))?;
     check_positive("--min-rest-s", Some(a.min_rest_s))?;
-    check_outputs(a.output.as_deref(), a.plot.as_deref())?;
+    check_outputs(a.out.output.as_deref(), a.out.plot.as_deref())?;
     let base = resolve_base(Some(&a.log.base))?;
-    let spec = renamed(&base, a.name.as_deref())?;
+    let spec = renamed(&base, a.out.name.as_deref())?;
     let samples = Samples::read_path(&a.log.log, false)?;
     let capacity_c = a.capacity_mah.map_or(base.charge_capacity_c(), |m| m * 3.6);
     let opts = OcvOptions {
@@ -517,15 +540,7 @@ fn ocv(a: &OcvArgs) -> Result<String, CalibrateError> {
     )?;
     let name = log_name(&a.log.log);
     let cells = f64::from(base.cells());
-    let mut out = String::new();
-    let _ = writeln!(
-        out,
-        "calibrate ocv: {} (base {}, {}S{}P)",
-        a.log.log.display(),
-        base.name(),
-        base.cells(),
-        base.spec.packs_parallel
-    );
+    let mut out = headline("ocv", &a.log, &base);
     let _ = writeln!(
         out,
         "capacity {:.0} mAh ({}), start SOC {} %; rests: |current| below {} A for at least {} s \
@@ -598,18 +613,10 @@ fn ocv(a: &OcvArgs) -> Result<String, CalibrateError> {
          every other field the base's.",
         base.name()
     );
-    let mut pending = Vec::new();
-    if let Some(o) = &a.output {
-        let text = write::render(&new_spec, &header, &name)?;
-        pending.push(Pending::with_text(o, &text)?);
-    }
-    if let Some(p) = &a.plot {
-        let title = format!("calibrate ocv: {name} (base {})", base.name());
-        pending.push(plot::render(&plot::ocv_figure(&fit, &base, &title), p)?);
-    }
-    describe_outputs(&mut out, &pending, &new_spec.name);
-    commit(pending)?;
-    Ok(out)
+    let title = title("ocv", &name, &base);
+    write_outputs(out, &a.out, &new_spec, &header, &name, || {
+        plot::ocv_figure(&fit, &base, &title)
+    })
 }
 
 fn capacity_cmd(a: &CapacityArgs) -> Result<String, CalibrateError> {
@@ -626,15 +633,7 @@ fn capacity_cmd(a: &CapacityArgs) -> Result<String, CalibrateError> {
     };
     let r = capacity::measure(&samples, &opts)?;
     let name = log_name(&a.log.log);
-    let mut out = String::new();
-    let _ = writeln!(
-        out,
-        "calibrate capacity: {} (base {}, {}S{}P)",
-        a.log.log.display(),
-        base.name(),
-        base.cells(),
-        base.spec.packs_parallel
-    );
+    let mut out = headline("capacity", &a.log, &base);
     let _ = writeln!(
         out,
         "end of pack: line {}, t = {:.1} s, {:.3} V under load (cutoff {:.2} V)",
@@ -677,7 +676,7 @@ fn capacity_cmd(a: &CapacityArgs) -> Result<String, CalibrateError> {
         );
     }
     if let Some(p) = &a.plot {
-        let title = format!("calibrate capacity: {name} (base {})", base.name());
+        let title = title("capacity", &name, &base);
         let fig = plot::capacity_figure(&samples, &r, a.log.start_soc, opts.cutoff_v, &title);
         pending.push(plot::render(&fig, p)?);
         let _ = writeln!(out, "plot: {}", p.display());
