@@ -130,3 +130,82 @@ fn daemon(e: &DaemonError) -> u8 {
         _ => UNAVAILABLE,
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::cli::monitor::MonitorCmdError;
+    use crate::monitor::table::TableError;
+
+    fn calibrate_code(source: CalibrateError) -> u8 {
+        code(&CliError::Calibrate(CalibrateCmdError::Failed {
+            what: "calibrate ocv",
+            source,
+        }))
+    }
+
+    #[test]
+    fn calibration_errors_get_their_sysexits_codes() {
+        let unreadable = LogError::Unreadable {
+            path: "log.csv".into(),
+            error: std::io::Error::from(std::io::ErrorKind::NotFound),
+        };
+        assert_eq!(calibrate_code(unreadable.into()), NOINPUT);
+        let unusable = LogError::Empty {
+            path: "log.csv".into(),
+        };
+        assert_eq!(calibrate_code(unusable.into()), DATAERR);
+        let not_invertible = CalibrateError::NotInvertible {
+            path: "log.csv".into(),
+            detail: "flat".into(),
+        };
+        assert_eq!(calibrate_code(not_invertible), DATAERR);
+        let base = CalibrateError::Base {
+            base: "nope".into(),
+            message: "no such profile".into(),
+        };
+        assert_eq!(calibrate_code(base), CONFIG);
+        let write = CalibrateError::Write {
+            path: "out.toml".into(),
+            message: "read-only".into(),
+        };
+        assert_eq!(calibrate_code(write), CANTCREAT);
+        assert_eq!(
+            calibrate_code(CalibrateError::Usage("--knots".into())),
+            USAGE
+        );
+    }
+
+    #[test]
+    fn monitor_errors_get_their_codes() {
+        let monitor = |e| code(&CliError::Monitor(MonitorCmdError(e)));
+        let open = MonitorError::Open {
+            endpoint: "udpin:0.0.0.0:1".into(),
+            reason: "in use".into(),
+        };
+        assert_eq!(monitor(open), UNAVAILABLE);
+        assert_eq!(monitor(TableError::BadStaleLimit(-1.0).into()), USAGE);
+        let start = MonitorError::Start(std::io::Error::other("no signals"));
+        assert_eq!(monitor(start), FAILURE);
+    }
+
+    #[test]
+    fn a_state_directory_it_cannot_write_is_73_other_daemon_errors_69() {
+        let daemon = |e| code(&CliError::Run(RunError::Daemon(e)));
+        assert_eq!(daemon(DaemonError::State("read-only".into())), CANTCREAT);
+        assert_eq!(daemon(DaemonError::Sensor("no chip".into())), UNAVAILABLE);
+        assert_eq!(daemon(DaemonError::Link("no port".into())), UNAVAILABLE);
+    }
+
+    #[test]
+    fn bad_flags_are_usage_errors() {
+        let sim = code(&CliError::Sim(SimError::Usage("--gust-ms".into())));
+        assert_eq!(sim, USAGE);
+        let bench = code(&CliError::Bench(BenchError::Usage("--rate-hz".into())));
+        assert_eq!(bench, USAGE);
+        let speedup = SimError::Realtime(RealtimeError::Speedup(500.0));
+        assert_eq!(code(&CliError::Sim(speedup)), USAGE);
+        let io = SimError::Realtime(RealtimeError::Io(std::io::Error::other("no socket")));
+        assert_eq!(code(&CliError::Sim(io)), UNAVAILABLE);
+    }
+}
