@@ -22,6 +22,7 @@ use clap::{Parser, Subcommand};
 pub use bench::{BenchError, BenchWhich};
 pub use calibrate::{
     CalibrateCmdError, CalibrateCommand, CapacityArgs, DischargeArgs, LogArgs, OcvArgs,
+    ProfileOutputs,
 };
 pub use config::{ConfigAction, ConfigCmdError, InvalidConfig};
 pub use monitor::MonitorCmdError;
