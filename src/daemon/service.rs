@@ -117,18 +117,6 @@ pub enum DaemonError {
     ThreadLost,
 }
 
-impl DaemonError {
-    /// sysexits-style exit code: 73 (cannot create) for a state directory
-    /// or signature timestamp file it cannot write, 69 (unavailable) for
-    /// the rest (devices, links, keys).
-    pub fn exit_code(&self) -> u8 {
-        match self {
-            Self::StateDir { .. } | Self::StateWriter(_) | Self::SigningClock(_) => 73,
-            _ => 69,
-        }
-    }
-}
-
 /// Fails at start-up, naming the directory, when the state file could not
 /// be saved there later: better a clear refusal now than a warning at
 /// every save and a SOC lost at the next restart.
