@@ -14,7 +14,7 @@
 # The committed seeds in fuzz/corpus/<target>/ are read, never written: new
 # inputs go to fuzz/corpus-work/<target>/ (ignored by git) and are reused by
 # the next run. A crash leaves its input in fuzz/artifacts/<target>/; turn it
-# into a regression test in tests/untrusted_input.rs and fix it.
+# into a regression test in tests/it/untrusted_input.rs and fix it.
 #
 # Prints one line per target: seconds, executions, crash or not.
 set -euo pipefail

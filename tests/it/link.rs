@@ -20,7 +20,7 @@ use socpilot::link::ids::{ComponentId, Identity, SystemId};
 use tokio::sync::oneshot;
 use tokio::task::JoinHandle;
 
-mod support;
+use crate::support;
 
 const COMPANION: Identity = Identity::new(SystemId(1), ComponentId::ONBOARD_COMPUTER);
 const AP: Identity = Identity::new(SystemId(1), ComponentId::AUTOPILOT);

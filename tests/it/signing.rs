@@ -19,8 +19,7 @@ use socpilot::link::endpoint::{Rejected, Signing};
 use socpilot::sim::autopilot::ThrottleSource;
 use tokio::sync::watch;
 
-mod support;
-use support::Autopilot;
+use crate::support::{self, Autopilot};
 
 const KEY: [u8; 32] = [
     0x3c, 0x91, 0x07, 0xe2, 0x5a, 0x44, 0xb8, 0x19, 0xd0, 0x6f, 0x2b, 0x83, 0x7e, 0x11, 0xc5, 0x9a,

@@ -18,7 +18,7 @@ use std::time::{Duration, Instant};
 
 use mavlink::dialects::common::MavMessage;
 
-mod support;
+use crate::support;
 
 const NOBODY: u32 = 65534;
 

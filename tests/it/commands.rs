@@ -19,8 +19,7 @@ use socpilot::link::ids::ComponentId;
 use socpilot::sim::autopilot::ThrottleSource;
 use tokio::sync::watch;
 
-mod support;
-use support::{Autopilot, Daemon, copter, udpin};
+use crate::support::{self, Autopilot, Daemon, copter, udpin};
 
 const GCS: u8 = 255;
 const STRANGER: u8 = 42;

@@ -17,10 +17,8 @@ use socpilot::control::ThrustMode;
 use socpilot::daemon::config::SensorSource;
 use socpilot::sim::endpoint::Listen;
 
-mod fault_rig;
-mod support;
-use fault_rig::{Seen, Wire, settings};
-use support::{Autopilot, copter, overriding, releasing, runtime, says, start_daemon};
+use crate::support::fault_rig::{self, Seen, Wire, settings};
+use crate::support::{self, Autopilot, copter, overriding, releasing, runtime, says, start_daemon};
 
 /// The heartbeat timeout the tests run with (the default is 3 s; shorter
 /// keeps them quick, and the rule is the same).

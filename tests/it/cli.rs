@@ -2,14 +2,8 @@
 //! and `profiles`, on real files.
 
 use std::path::Path;
-use std::process::{Command, Output};
 
-fn socpilot(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_socpilot"))
-        .args(args)
-        .output()
-        .expect("run socpilot")
-}
+use crate::support::socpilot;
 
 fn shipped_config() -> String {
     Path::new(env!("CARGO_MANIFEST_DIR"))

@@ -12,8 +12,7 @@ use socpilot::link::messages::CopterMode;
 use socpilot::sim::autopilot::AutopilotConfig;
 use socpilot::sim::endpoint::Listen;
 
-mod support;
-use support::{Autopilot, Daemon, Gcs, overriding, releasing, says};
+use crate::support::{self, Autopilot, Daemon, Gcs, overriding, releasing, says};
 
 /// [`support::settings`], keeping the state in `state` (saved every 0.5 s).
 fn settings(

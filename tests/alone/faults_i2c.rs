@@ -5,12 +5,14 @@
 //! cycle), one fault at a time. Every fault must be seen in the data, stop
 //! the override, show in BATTERY_STATUS and a STATUSTEXT, and clear by
 //! itself, with the SOC estimate continuous across the gap and no growth in
-//! memory or descriptors. (`socpilot bench soak` is the long version.)
+//! memory or descriptors — this process's, so the test is in `tests/alone/`.
+//! (`socpilot bench soak` is the long version.)
 
 use socpilot::sim::soak::{FaultClass, SoakOptions, format_report, run};
 
 #[test]
 fn every_i2c_fault_stops_the_override_and_clears_by_itself() {
+    let _alone = crate::alone();
     // 3.5 simulated minutes at 6x: each class once, 15 s apart at least.
     let mut opts = SoakOptions::hover(3.5, 6.0, 3, 16.0).unwrap();
     opts.first_fault_s = 25.0;

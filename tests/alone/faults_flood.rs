@@ -6,7 +6,8 @@
 //! into the daemon's endpoint from the autopilot's address. The override
 //! must keep its rate with no release (no staleness gate trips, no
 //! heartbeat lost in the crowd), and the process's memory must stay
-//! bounded. Its own test binary, so VmRSS is this daemon's alone.
+//! bounded. In `tests/alone/`, where nothing else runs beside it,
+//! so VmRSS is this daemon's alone.
 
 use std::time::{Duration, Instant};
 
@@ -16,10 +17,8 @@ use mavlink::dialects::common::{
 };
 use socpilot::control::ThrustMode;
 
-mod fault_rig;
-mod support;
-use fault_rig::{Wire, copter_heartbeat, from};
-use support::{Autopilot, copter, overriding, releasing, says};
+use crate::support::fault_rig::{self, Wire, copter_heartbeat, from};
+use crate::support::{self, Autopilot, copter, overriding, releasing, says};
 
 const RATE_PER_S: u64 = 10_000;
 const FLOOD_S: u64 = 6;
@@ -83,6 +82,16 @@ fn flood_frame(i: u64) -> (mavlink::MavHeader, MavMessage) {
     }
 }
 
+/// This process's resident set size, kB (VmRSS in /proc/self/status).
+fn vm_rss_kb() -> u64 {
+    let status = std::fs::read_to_string("/proc/self/status").unwrap();
+    status
+        .lines()
+        .find_map(|l| l.strip_prefix("VmRSS:"))
+        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
+        .expect("VmRSS in /proc/self/status")
+}
+
 /// Kernel drops on the UDP socket bound to `port` (/proc/net/udp).
 fn udp_drops(port: u16) -> Option<u64> {
     let table = std::fs::read_to_string("/proc/net/udp").ok()?;
@@ -95,6 +104,7 @@ fn udp_drops(port: u16) -> Option<u64> {
 
 #[test]
 fn a_flood_of_other_systems_traffic_does_not_disturb_the_override() {
+    let _alone = crate::alone();
     let rt = support::runtime();
     let listen = support::udpin();
     let wire = Wire::new(listen.local_addr().unwrap());
@@ -116,7 +126,7 @@ fn a_flood_of_other_systems_traffic_does_not_disturb_the_override() {
         base += u32::from(!s.from_autopilot && overriding(&s.msg))
     });
     let base_rate = f64::from(base) / 2.0;
-    let rss_before = fault_rig::vm_rss_kb();
+    let rss_before = vm_rss_kb();
     let daemon_port = wire.daemon().unwrap().port();
     let drops_before = udp_drops(daemon_port).unwrap_or(0);
 
@@ -156,11 +166,11 @@ fn a_flood_of_other_systems_traffic_does_not_disturb_the_override() {
         stopped_texts += u32::from(says(&s.msg, "override stopped"));
         if k == 1 && rss_mid == 0 {
             // After a second of flood: buffers and tables at their size.
-            rss_mid = fault_rig::vm_rss_kb();
+            rss_mid = vm_rss_kb();
         }
     });
     let (sent, took) = flood.join().unwrap();
-    let rss_after = fault_rig::vm_rss_kb();
+    let rss_after = vm_rss_kb();
     let drops = udp_drops(daemon_port).unwrap_or(0) - drops_before;
     let min_rate = *per_second.iter().min().unwrap();
     eprintln!(

@@ -1,14 +1,7 @@
 //! `socpilot probe` as a user runs it: a clean failure naming the device
 //! when there is no bus, and readings from the simulated chip.
 
-use std::process::{Command, Output};
-
-fn socpilot(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_socpilot"))
-        .args(args)
-        .output()
-        .expect("run socpilot")
-}
+use crate::support::socpilot;
 
 fn text(b: &[u8]) -> String {
     String::from_utf8_lossy(b).into_owned()

@@ -1,13 +1,10 @@
-//! What the fault-injection tests share beyond [`crate::support`]'s rig
+//! What the fault-injection tests share beyond the rest of [`crate::support`]
 //! (whose fake autopilots can be stopped and started again on the same
 //! port): the daemon's settings with a heartbeat timeout, a UDP wire
 //! between the daemon and its autopilot that timestamps every frame
 //! crossing it (so the tests measure from the autopilot's last heartbeat,
 //! not from a guess) and can inject traffic as if it came from the
-//! autopilot's address, a serial cable that can be unplugged, and the
-//! process's resident memory.
-
-#![allow(dead_code)]
+//! autopilot's address, and a serial cable that can be unplugged.
 
 use std::net::{SocketAddr, UdpSocket};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -33,7 +30,6 @@ pub struct Seen {
     pub at: Instant,
     /// From the autopilot to the daemon (else the daemon to the autopilot).
     pub from_autopilot: bool,
-    pub header: MavHeader,
     pub msg: MavMessage,
 }
 
@@ -85,11 +81,10 @@ impl Wire {
                         let _ = socket.send_to(&buf[..n], upstream);
                     }
                     let mut reader = mavlink::MavlinkReader::new(&buf[..n]);
-                    while let Ok((header, msg)) = reader.read_any_message::<MavMessage>() {
+                    while let Ok((_, msg)) = reader.read_any_message::<MavMessage>() {
                         let _ = tx.send(Seen {
                             at,
                             from_autopilot,
-                            header,
                             msg,
                         });
                     }
@@ -169,16 +164,6 @@ impl Injector {
         mavlink::write_v2_msg(&mut buf, header, msg).unwrap();
         let _ = self.socket.send_to(&buf, self.daemon);
     }
-}
-
-/// This process's resident set size, kB (VmRSS in /proc/self/status).
-pub fn vm_rss_kb() -> u64 {
-    let status = std::fs::read_to_string("/proc/self/status").unwrap();
-    status
-        .lines()
-        .find_map(|l| l.strip_prefix("VmRSS:"))
-        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
-        .expect("VmRSS in /proc/self/status")
 }
 
 /// A heartbeat as an armed (or disarmed) ArduCopter in STABILIZE sends it.

@@ -4,8 +4,6 @@
 //! autopilot on a tokio runtime (settings, [`Autopilot`], [`Daemon`]) with
 //! the predicates on what the daemon sends.
 
-#![allow(dead_code)]
-
 use std::net::{SocketAddr, UdpSocket};
 use std::time::{Duration, Instant};
 
@@ -16,6 +14,16 @@ use socpilot::control::ThrustMode;
 use socpilot::daemon::config::SensorSource;
 use socpilot::sim::autopilot::{AutopilotConfig, AutopilotCore, AutopilotStatus};
 use socpilot::sim::endpoint::{Controller, Endpoint, EndpointConfig, Listen, Plant, PointMass};
+
+pub mod fault_rig;
+
+/// The socpilot binary run with `args` to its end, as a user runs it.
+pub fn socpilot(args: &[&str]) -> std::process::Output {
+    std::process::Command::new(env!("CARGO_BIN_EXE_socpilot"))
+        .args(args)
+        .output()
+        .expect("run socpilot")
+}
 
 /// A bound UDP socket on 127.0.0.1, port 0.
 pub struct Gcs {

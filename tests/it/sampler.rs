@@ -77,6 +77,20 @@ fn step_until<C: Clock>(
     panic!("no matching event within {max_ticks} ticks");
 }
 
+/// Steps until the data turn stale, every sample before then invalid for
+/// `reason`; returns the stale event and those samples.
+fn stale_with<C: Clock>(s: &mut Rig<C>, reason: InvalidReason) -> (SamplerEvent, Vec<Sample>) {
+    let (stale, failed) = step_until(s, 1000, |e| matches!(e, SamplerEvent::Stale { .. }));
+    assert!(failed.iter().all(|x| x.validity == Err(reason)));
+    (stale, failed)
+}
+
+/// Clears the faults: the sampler recovers within two ticks.
+fn recovers<C: Clock>(s: &mut Rig<C>, ctl: &SimControl) {
+    ctl.clear_faults();
+    step_until(s, 2, |e| matches!(e, SamplerEvent::Recovered { .. }));
+}
+
 #[test]
 fn one_shot_faults_are_retried_within_the_tick() {
     let cases = [
@@ -207,7 +221,7 @@ fn a_persistent_bus_error_is_the_same_story() {
     let (mut s, ctl, _) = rig(&SamplingConfig::default());
     s.step();
     ctl.inject(Fault::BusError, None);
-    let (stale, failed) = step_until(&mut s, 1000, |e| matches!(e, SamplerEvent::Stale { .. }));
+    let (stale, _) = stale_with(&mut s, InvalidReason::BusError);
     assert!(matches!(
         stale,
         SamplerEvent::Stale {
@@ -215,13 +229,7 @@ fn a_persistent_bus_error_is_the_same_story() {
             ..
         }
     ));
-    assert!(
-        failed
-            .iter()
-            .all(|x| x.validity == Err(InvalidReason::BusError))
-    );
-    ctl.clear_faults();
-    step_until(&mut s, 2, |e| matches!(e, SamplerEvent::Recovered { .. }));
+    recovers(&mut s, &ctl);
 }
 
 #[test]
@@ -231,16 +239,11 @@ fn a_stuck_code_is_invalid_at_once_and_stale_after_the_timeout() {
     s.step();
     for (channel, code) in [(Channel::Vin1, 1023), (Channel::Vin2, 0)] {
         ctl.inject(Fault::StuckCode { channel, code }, None);
-        let (stale, stuck) = step_until(&mut s, 1000, |e| matches!(e, SamplerEvent::Stale { .. }));
         // The transfers work, so nothing is retried and the rate stays;
         // the samples are marked invalid for the estimator.
+        let (stale, stuck) = stale_with(&mut s, InvalidReason::StuckCode);
         assert!(matches!(stale, SamplerEvent::Stale { .. }));
         assert!(!stuck.is_empty());
-        assert!(
-            stuck
-                .iter()
-                .all(|x| x.validity == Err(InvalidReason::StuckCode))
-        );
         assert!(stuck.iter().all(|x| x.raw.is_some()));
         let t0 = sample_of(&s.step()).0.t.0;
         let t1 = sample_of(&s.step()).0.t.0;
@@ -248,8 +251,7 @@ fn a_stuck_code_is_invalid_at_once_and_stale_after_the_timeout() {
             (t1 - t0 - cfg.period_s()).abs() < 1e-6,
             "no reconnect backoff"
         );
-        ctl.clear_faults();
-        step_until(&mut s, 2, |e| matches!(e, SamplerEvent::Recovered { .. }));
+        recovers(&mut s, &ctl);
     }
 }
 
@@ -262,14 +264,8 @@ fn a_persistent_wrong_channel_id_is_a_bad_response() {
     assert_eq!(sample.validity, Err(InvalidReason::BadResponse));
     assert_eq!(retries, 2);
     assert!(matches!(failure, Some(ReadFailure::ChannelMismatch { .. })));
-    let (_, failed) = step_until(&mut s, 1000, |e| matches!(e, SamplerEvent::Stale { .. }));
-    assert!(
-        failed
-            .iter()
-            .all(|x| x.validity == Err(InvalidReason::BadResponse))
-    );
-    ctl.clear_faults();
-    step_until(&mut s, 2, |e| matches!(e, SamplerEvent::Recovered { .. }));
+    stale_with(&mut s, InvalidReason::BadResponse);
+    recovers(&mut s, &ctl);
 }
 
 #[test]

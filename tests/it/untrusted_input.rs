@@ -4,7 +4,7 @@
 //! fuzz/ drive the same entry points with libFuzzer; these keep CI exercising
 //! them with structured random input at a modest case count.
 //!
-//! `cargo test --test untrusted_input -- --ignored write_fuzz_seeds` rewrites
+//! `cargo test --test it untrusted_input::write_fuzz_seeds -- --ignored` rewrites
 //! the seed corpora under fuzz/corpus/ from the same generators.
 
 use std::path::{Path, PathBuf};

@@ -28,8 +28,7 @@ use socpilot::sim::autopilot::{AutopilotConfig, AutopilotCore, AutopilotSensors}
 use socpilot::sim::endpoint::{Endpoint, EndpointConfig, Plant, PointMass};
 use socpilot::units::Seconds;
 
-mod support;
-use support::Autopilot;
+use crate::support::{self, Autopilot};
 
 const SEED: u64 = 7;
 const KILLS: usize = 6;

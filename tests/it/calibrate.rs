@@ -10,17 +10,12 @@
 //! README.
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Output;
 use std::sync::OnceLock;
 
 use socpilot::battery::model::{Mismatch, PackModel};
 
-fn socpilot(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_socpilot"))
-        .args(args)
-        .output()
-        .expect("run socpilot")
-}
+use crate::support::socpilot;
 
 fn text(out: &Output) -> String {
     format!(
@@ -41,7 +36,7 @@ fn s(p: &Path) -> &str {
     p.to_str().expect("utf-8 path")
 }
 
-/// Files shared by the tests of this binary: the small pack's profile and
+/// Files shared by the tests of this module: the small pack's profile and
 /// its simulated discharge and square-wave logs (made once).
 struct Fixture {
     dir: tempfile::TempDir,
@@ -50,6 +45,15 @@ struct Fixture {
 impl Fixture {
     fn path(&self, name: &str) -> PathBuf {
         self.dir.path().join(name)
+    }
+
+    /// `socpilot calibrate <what> <log> --base <base> <rest>…` on this
+    /// fixture's files; its stdout.
+    fn calibrate(&self, what: &str, log: &str, base: &str, rest: &[&str]) -> String {
+        let (log, base) = (self.path(log), self.path(base));
+        let mut args = vec!["calibrate", what, s(&log), "--base", s(&base)];
+        args.extend_from_slice(rest);
+        ok(&args)
     }
 }
 
@@ -171,19 +175,19 @@ fn discharge_round_trip_holds_the_bench_thrust_within_1_percent() {
     let f = fixture();
     let new = f.path("discharged.toml");
     let fig = f.path("discharge-fit.svg");
-    let report = ok(&[
-        "calibrate",
+    let report = f.calibrate(
         "discharge",
-        s(&f.path("discharge.csv")),
-        "--base",
-        s(&f.path("small.toml")),
-        "--name",
-        "small-calibrated",
-        "-o",
-        s(&new),
-        "--plot",
-        s(&fig),
-    ]);
+        "discharge.csv",
+        "small.toml",
+        &[
+            "--name",
+            "small-calibrated",
+            "-o",
+            s(&new),
+            "--plot",
+            s(&fig),
+        ],
+    );
     for what in [
         "measured from the log",
         "c1 ",
@@ -232,19 +236,12 @@ fn ocv_round_trip_is_within_10_mv_per_cell() {
     let f = fixture();
     let new = f.path("ocv.toml");
     let fig = f.path("ocv-fit.svg");
-    let report = ok(&[
-        "calibrate",
+    let report = f.calibrate(
         "ocv",
-        s(&f.path("square.csv")),
-        "--base",
-        s(&f.path("tiny.toml")),
-        "--min-rest-s",
-        "3",
-        "-o",
-        s(&new),
-        "--plot",
-        s(&fig),
-    ]);
+        "square.csv",
+        "tiny.toml",
+        &["--min-rest-s", "3", "-o", s(&new), "--plot", s(&fig)],
+    );
     assert!(report.contains("rest  lines"), "{report}");
     assert_valid_svg(&fig);
     let p = socpilot::config::load_profile_file(&new).unwrap();
@@ -270,18 +267,12 @@ fn ocv_round_trip_is_within_10_mv_per_cell() {
     // Without the RC correction the rests read low, but the table is still
     // a valid, monotone profile.
     let plain = f.path("ocv-plain.toml");
-    ok(&[
-        "calibrate",
+    f.calibrate(
         "ocv",
-        s(&f.path("square.csv")),
-        "--base",
-        s(&f.path("tiny.toml")),
-        "--min-rest-s",
-        "3",
-        "--no-rc-correction",
-        "-o",
-        s(&plain),
-    ]);
+        "square.csv",
+        "tiny.toml",
+        &["--min-rest-s", "3", "--no-rc-correction", "-o", s(&plain)],
+    );
     let plain = socpilot::config::load_profile_file(&plain).unwrap();
     assert!(plain.ocv.eval(50.0) < p.ocv.eval(50.0));
 }
@@ -294,17 +285,12 @@ fn capacity_measures_the_state_of_health() {
     let f = fixture();
     let new = f.path("capacity.toml");
     let fig = f.path("capacity.svg");
-    let report = ok(&[
-        "calibrate",
+    let report = f.calibrate(
         "capacity",
-        s(&f.path("discharge.csv")),
-        "--base",
-        s(&f.path("small.toml")),
-        "-o",
-        s(&new),
-        "--plot",
-        s(&fig),
-    ]);
+        "discharge.csv",
+        "small.toml",
+        &["-o", s(&new), "--plot", s(&fig)],
+    );
     assert_valid_svg(&fig);
     let soh: f64 = report
         .split("state of health ")
@@ -319,15 +305,12 @@ fn capacity_measures_the_state_of_health() {
         "{report}"
     );
     // Started at 50 % by the user's word: the same charge is twice the pack.
-    let half = ok(&[
-        "calibrate",
+    let half = f.calibrate(
         "capacity",
-        s(&f.path("discharge.csv")),
-        "--base",
-        s(&f.path("small.toml")),
-        "--start-soc",
-        "50",
-    ]);
+        "discharge.csv",
+        "small.toml",
+        &["--start-soc", "50"],
+    );
     assert!(half.contains("state of health"), "{half}");
     assert!(!half.contains("wrote"), "{half}");
 }

@@ -23,8 +23,7 @@ const KILL_AFTER_MS: [u64; 15] = [
     37, 61, 89, 113, 149, 197, 241, 293, 347, 419, 487, 557, 631, 709, 800,
 ];
 
-mod support;
-use support::Gcs;
+use crate::support::Gcs;
 
 fn write_config(dir: &Path, state_dir: &Path, gcs: &Gcs) -> std::path::PathBuf {
     let config = dir.join("socpilot.toml");

@@ -1,0 +1,33 @@
+//! The integration tests, one module a subject, in one test binary so that
+//! the crate is linked once and tests that wait on real time run side by
+//! side. `cargo test --test it daemon::` runs one module's tests.
+//!
+//! Tests share this process: none may set environment variables, install
+//! a global subscriber or signal handler, or measure the process itself
+//! (its memory, descriptors or threads). The two that do measure it are in
+//! `tests/alone/`.
+
+mod support;
+
+mod autopilot;
+mod bench_latency;
+mod calibrate;
+mod cli;
+mod clock_jumps;
+mod commands;
+mod config;
+mod daemon;
+mod daemon_kill;
+mod faults_link;
+mod faults_process;
+mod link;
+mod link_peer;
+mod monitor;
+mod probe;
+mod sampler;
+mod signing;
+mod sim;
+mod sitl;
+mod unprivileged;
+mod untrusted_input;
+mod version;
