@@ -2,10 +2,10 @@
 //! the crate is linked once and tests that wait on real time run side by
 //! side. `cargo test --test it daemon::` runs one module's tests.
 //!
-//! Tests share this process: none may set environment variables, install
-//! a global subscriber or signal handler, or measure the process itself
-//! (its memory, descriptors or threads). The two that do measure it are in
-//! `tests/alone/`.
+//! Tests share this process, two at a time: none may set environment
+//! variables, install a global subscriber or signal handler, measure the
+//! process itself (its memory, descriptors or threads) or need the CPU to
+//! itself to keep real time. The ones that do are in `tests/alone/`.
 
 mod support;
 
@@ -27,7 +27,6 @@ mod probe;
 mod sampler;
 mod signing;
 mod sim;
-mod sitl;
 mod unprivileged;
 mod untrusted_input;
 mod version;

@@ -6,7 +6,8 @@
 //! max within 0.10 m, SOC max and RMS error within 0.25 pp, final SOC
 //! within 0.3 pp, the same set-point steps flown with IAE within 10 %. What real sockets,
 //! threads and timers add (a few ms of latency, the order of events inside
-//! a control period) must stay inside those.
+//! a control period) must stay inside those, so the test runs with no
+//! other beside it (in `tests/alone/`).
 
 use std::process::Command;
 
@@ -34,6 +35,7 @@ fn close(what: &str, a: Option<f64>, b: Option<f64>, tol: f64) {
 
 #[test]
 fn a_real_time_hover_scores_like_the_lockstep_one() {
+    let _alone = crate::alone();
     // Four minutes: take-off, hold, and the first 1 m step at 3 min, which
     // reaches the service as MAV_CMD_DO_CHANGE_ALTITUDE.
     let opts = hover(4.0);
@@ -93,6 +95,8 @@ fn a_real_time_hover_scores_like_the_lockstep_one() {
 
 #[test]
 fn the_command_line_checks_the_speedup() {
+    // Its descriptors would count in faults_i2c's.
+    let _alone = crate::alone();
     let bin = env!("CARGO_BIN_EXE_socpilot");
     let out = Command::new(bin)
         .args(["sim", "--realtime", "--speedup", "0", "--mode", "off"])
