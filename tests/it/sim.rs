@@ -25,12 +25,25 @@ fn short(scenario: ScenarioKind, mode: SimMode, seed: u64, minutes: f64) -> RunO
     o
 }
 
+/// `f` of every item, each on a thread of its own: the simulator's runs
+/// are independent and deterministic, and CPU-bound in a debug build, so
+/// they take the cores the tests beside them leave idle while they wait.
+fn side_by_side<T: Sync, R: Send>(items: &[T], f: impl Fn(&T) -> R + Sync) -> Vec<R> {
+    std::thread::scope(|scope| {
+        let runs: Vec<_> = items.iter().map(|i| scope.spawn(|| f(i))).collect();
+        runs.into_iter().map(|r| r.join().unwrap()).collect()
+    })
+}
+
 #[test]
 fn a_short_hover_takes_off_and_holds_in_every_mode() {
-    for &mode in SimMode::for_scenario(ScenarioKind::Hover) {
-        let r = run(&short(ScenarioKind::Hover, mode, 3, 4.0))
+    let modes = SimMode::for_scenario(ScenarioKind::Hover);
+    let reports = side_by_side(modes, |&mode| {
+        run(&short(ScenarioKind::Hover, mode, 3, 4.0))
             .unwrap()
-            .report;
+            .report
+    });
+    for (&mode, r) in modes.iter().zip(reports) {
         let max = r.alt_max_abs_err_m.expect("airborne");
         assert!(max < 1.0, "{mode:?}: {r:?}");
         assert!(r.alt_rms_err_m.unwrap() < 0.4, "{mode:?}: {r:?}");
@@ -44,9 +57,11 @@ fn a_short_hover_takes_off_and_holds_in_every_mode() {
 
 #[test]
 fn runs_are_deterministic_for_a_seed() {
-    let a = run(&short(ScenarioKind::Hover, SimMode::Setpoint, 5, 1.5)).unwrap();
-    let b = run(&short(ScenarioKind::Hover, SimMode::Setpoint, 5, 1.5)).unwrap();
-    let c = run(&short(ScenarioKind::Hover, SimMode::Setpoint, 6, 1.5)).unwrap();
+    let [a, b, c]: [_; 3] = side_by_side(&[5, 5, 6], |&seed| {
+        run(&short(ScenarioKind::Hover, SimMode::Setpoint, seed, 1.5)).unwrap()
+    })
+    .try_into()
+    .unwrap();
     // NaN marks "unknown" in the trace, so compare the printed rows.
     let rows = |r: &socpilot::sim::scenario::RunResult| format!("{:?}", r.trace);
     assert!(rows(&a) == rows(&b), "same seed, different runs");
@@ -58,10 +73,12 @@ fn runs_are_deterministic_for_a_seed() {
 fn the_bench_compensation_beats_the_constant_throttle() {
     // Ten minutes of the Zippy bench: the uncompensated thrust has already
     // fallen several percent; socpilot's RC override holds it.
-    let off = run(&short(ScenarioKind::Bench, SimMode::Off, 1, 10.0))
-        .unwrap()
-        .report;
-    let rc = run(&short(ScenarioKind::Bench, SimMode::Rc, 1, 10.0)).unwrap();
+    let [off, rc]: [_; 2] = side_by_side(&[SimMode::Off, SimMode::Rc], |&mode| {
+        run(&short(ScenarioKind::Bench, mode, 1, 10.0)).unwrap()
+    })
+    .try_into()
+    .unwrap();
+    let off = off.report;
     let rc_err = rc.report.thrust_rms_pct.unwrap();
     assert!(rc_err < 3.0, "{:?}", rc.report);
     assert!(
