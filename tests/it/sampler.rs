@@ -352,22 +352,28 @@ fn tracks_a_discharging_pack_within_the_sensor_error_budget() {
     assert_eq!(s.stats().usable, ticks as u64);
 }
 
-#[tokio::test]
-async fn the_sampler_thread_hands_samples_to_async_code() {
-    // Virtual time: the thread runs as fast as it can; the first events in
-    // the queue are consecutive ticks.
-    let clock = Arc::new(ManualClock::new(0.0));
+/// A sampler at 512 Hz on `clock`, the pack under a steady 10 A, for the
+/// thread's tests.
+fn at_512_hz<C: Clock + Clone>(clock: C) -> (Rig<C>, SimControl) {
     let sampling = SamplingConfig {
         rate_hz: 512.0,
         ..SamplingConfig::default()
     };
-    let (s, _ctl) = rig_on(
+    rig_on(
         clock,
         &AdcConfig::default(),
         &sampling,
         &SensorModel::benchmark(),
         Box::new(|_| 10.0),
-    );
+    )
+}
+
+#[tokio::test]
+async fn the_sampler_thread_hands_samples_to_async_code() {
+    // Virtual time: the thread runs as fast as it can; the first events in
+    // the queue are consecutive ticks.
+    let clock = Arc::new(ManualClock::new(0.0));
+    let (s, _ctl) = at_512_hz(clock);
     let (handle, mut rx) = sampler::spawn(s, 64, 0.1).unwrap();
     let mut times = vec![];
     while times.len() < 50 {
@@ -392,17 +398,7 @@ async fn the_sampler_thread_hands_samples_to_async_code() {
 #[tokio::test]
 async fn the_sampler_thread_keeps_a_real_512_hz_clock_and_wakes_its_consumer_per_batch() {
     let clock = Arc::new(MonotonicClock::new());
-    let sampling = SamplingConfig {
-        rate_hz: 512.0,
-        ..SamplingConfig::default()
-    };
-    let (s, _ctl) = rig_on(
-        clock,
-        &AdcConfig::default(),
-        &sampling,
-        &SensorModel::benchmark(),
-        Box::new(|_| 10.0),
-    );
+    let (s, _ctl) = at_512_hz(clock);
     let batch_s = 0.05;
     let (handle, mut rx) = sampler::spawn(s, 1024, batch_s).unwrap();
     let mut times = vec![];
