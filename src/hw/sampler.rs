@@ -700,7 +700,7 @@ impl<I2C, C> Drop for SamplerHandle<I2C, C> {
 mod tests {
     //! The policy on embedded-hal-mock: exact transactions, bytes from the
     //! datasheet. Fault behaviour on the simulated chip is in
-    //! tests/sampler.rs.
+    //! tests/it/sampler.rs.
 
     use super::*;
     use crate::hw::clock::ManualClock;

@@ -22,6 +22,7 @@ mod faults_link;
 mod faults_process;
 mod link;
 mod link_peer;
+mod lockstep_daemon;
 mod monitor;
 mod probe;
 mod sampler;

@@ -22,7 +22,7 @@ use socpilot::control::ThrustMode;
 use socpilot::daemon::config::SensorSource;
 use socpilot::daemon::service::Observation;
 
-#[path = "../fuzz/harness.rs"]
+#[path = "../../fuzz/harness.rs"]
 mod harness;
 use harness::Harness;
 use socpilot::link::endpoint::Signing;
