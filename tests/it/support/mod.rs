@@ -185,8 +185,13 @@ pub fn start_daemon(rt: &tokio::runtime::Runtime, s: Settings) -> Daemon {
 pub fn start_daemon_in(
     rt: &tokio::runtime::Runtime,
     s: Settings,
-    runtime: socpilot::daemon::service::Runtime,
+    mut runtime: socpilot::daemon::service::Runtime,
 ) -> Daemon {
+    // With sensor.source = "sim" the daemon reads the simulator's bench-top
+    // pack, handed in as `socpilot run` hands it.
+    if s.config.sensor.source == SensorSource::Sim && runtime.samples.is_none() {
+        runtime.samples = Some(socpilot::sim::bench_top::sampling());
+    }
     let (stop, rx) = tokio::sync::oneshot::channel::<()>();
     let done = rt.spawn(async move {
         socpilot::daemon::service::run_in(s, runtime, async move {
