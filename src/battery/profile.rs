@@ -308,7 +308,7 @@ pub struct Profile {
 impl Profile {
     /// Parses and validates a profile from TOML text.
     pub fn from_toml(text: &str) -> Result<Self, ProfileError> {
-        let spec: ProfileSpec = crate::config::parse_toml(text)
+        let spec: ProfileSpec = crate::validate::parse_toml(text)
             .map_err(|(key, message)| ProfileError::Parse { key, message })?;
         Self::from_spec(spec)
     }

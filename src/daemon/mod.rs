@@ -2,8 +2,6 @@
 //!
 //! - [`authority`]: who may command it, and the rate-limited record of
 //!   who tried without being allowed.
-//! - [`config`]: its configuration sections (`[mavlink]`, `[sensor]`,
-//!   `[persistence]`).
 //! - [`state`]: the estimator's state saved atomically to a checksummed
 //!   file, loaded back with typed errors, and the decision whether a saved
 //!   state may be resumed after a restart.
@@ -12,7 +10,15 @@
 //! - [`service`]: the service itself, its event loop and its runtime.
 
 pub mod authority;
-pub mod config;
 pub mod saver;
 pub mod service;
 pub mod state;
+
+/// The daemon's configuration sections under their old path; they live in
+/// [`crate::config`].
+// TODO(lead): remove after tests are updated
+pub mod config {
+    pub use crate::config::{
+        MavlinkConfig, PersistenceConfig, SensorConfig, SensorSource, SigningConfig,
+    };
+}

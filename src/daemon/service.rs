@@ -19,9 +19,9 @@ use mavlink::dialects::common::{MavCmd, MavMessage, MavResult, MavSeverity};
 use tokio::sync::mpsc;
 
 use crate::battery::estimator::{ChargeState, Estimate, Faults};
+use crate::config::SensorSource;
 use crate::config::Settings;
 use crate::control::ThrustMode;
-use crate::daemon::config::SensorSource;
 use crate::daemon::state;
 use crate::hw::clock::{Clock, ManualClock, MonotonicClock};
 use crate::hw::sampler::{Sampler, SamplerEvent, SamplerEvents};
@@ -1066,7 +1066,7 @@ fn apply_stale_limit(settings: &mut Settings) {
 /// an unset wall clock: harmless with a stored reservation, fatal to the
 /// link (peers drop the frames) without one.
 fn open_signing_clock(
-    cfg: &crate::daemon::config::SigningConfig,
+    cfg: &crate::config::SigningConfig,
     state_file: Option<&std::path::Path>,
     ephemeral: bool,
     wall: crate::link::sign_clock::WallClock,

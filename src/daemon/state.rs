@@ -54,8 +54,8 @@ use serde::{Deserialize, Serialize};
 use crate::battery::estimator::{Estimator, EstimatorSnapshot, RestoreError};
 use crate::battery::profile::Profile;
 use crate::battery::table::MonotoneCubic;
+pub use crate::config::ResumePolicy;
 use crate::units::Volts;
-use crate::validate::{FieldError, check_range};
 
 /// The version of the file layout this build reads and writes.
 pub const FORMAT_VERSION: u32 = 1;
@@ -504,36 +504,6 @@ pub fn read_boot_id() -> Option<String> {
     let id = std::fs::read_to_string("/proc/sys/kernel/random/boot_id").ok()?;
     let id = id.trim();
     (!id.is_empty()).then(|| id.to_string())
-}
-
-/// When a saved state is too old, or too different from the pack, to resume.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct ResumePolicy {
-    /// A state older than this is not resumed: the pack may have been used
-    /// (or charged) while no daemon counted.
-    pub max_age_s: f64,
-    /// A rested voltage whose OCV reading differs from the saved SOC by
-    /// more than this many percentage points means another pack, or one
-    /// used meanwhile.
-    pub soc_tolerance_pct: f64,
-}
-
-impl ResumePolicy {
-    /// Checks the policy as a config section.
-    pub fn validate(&self) -> Result<(), FieldError> {
-        check_range("max_age_s", self.max_age_s, 0.0, 7.0 * 86_400.0)?;
-        check_range("soc_tolerance_pct", self.soc_tolerance_pct, 0.1, 50.0)
-    }
-}
-
-impl Default for ResumePolicy {
-    fn default() -> Self {
-        Self {
-            max_age_s: 600.0,
-            soc_tolerance_pct: 3.0,
-        }
-    }
 }
 
 /// What is known at start-up, for [`decide_resume`].

@@ -22,7 +22,7 @@ use tokio::net::UdpSocket;
 use tokio::sync::{mpsc, oneshot};
 
 use crate::battery::estimator::SocStatus;
-use crate::daemon::config::SensorSource;
+use crate::config::SensorSource;
 use crate::daemon::service::{self, Observation, Runtime};
 use crate::hw::clock::MonotonicClock;
 use crate::link::ids::{ComponentId, Identity, SystemId};

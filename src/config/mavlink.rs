@@ -1,5 +1,5 @@
-//! The daemon's own configuration sections: the MAVLink side, where samples
-//! come from, and where state is kept.
+//! `[mavlink]`: the endpoints, identity, rates and signing of the MAVLink
+//! side.
 
 use std::path::PathBuf;
 
@@ -27,8 +27,7 @@ pub struct MavlinkConfig {
     pub battery_id: u8,
     /// Systems (besides the vehicle's own) whose commands are obeyed
     /// (MAV_CMD_REQUEST_MESSAGE and the like). Anything addressed to
-    /// socpilot from another system is ignored without a reply and logged
-    /// ([`crate::daemon::authority`]).
+    /// socpilot from another system is ignored without a reply and logged.
     pub command_systems: Vec<u8>,
     /// MAVLink 2 signing; off without a key file.
     pub signing: SigningConfig,
@@ -72,7 +71,7 @@ pub struct SigningConfig {
 impl SigningConfig {
     /// The timestamp file: the configured one, else `signing-timestamp` in
     /// the state file's directory (`state_file`, resolved as
-    /// [`PersistenceConfig::resolved_state_file`]).
+    /// [`PersistenceConfig::resolved_state_file`](super::PersistenceConfig::resolved_state_file)).
     pub fn resolved_timestamp_file(&self, state_file: Option<&std::path::Path>) -> Option<PathBuf> {
         self.timestamp_file.clone().or_else(|| {
             state_file.map(|f| {
@@ -124,79 +123,5 @@ impl MavlinkConfig {
             ));
         }
         Ok(())
-    }
-}
-
-/// Where samples come from.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
-#[serde(rename_all = "snake_case")]
-pub enum SensorSource {
-    /// The AD7997 on the I2C bus of `[adc]`.
-    #[default]
-    Ad7997,
-    /// The simulated AD7997 on a simulated pack (no hardware).
-    Sim,
-    /// The autopilot's own voltage and current (SYS_STATUS), for SITL
-    /// against autopilots that simulate the pack themselves.
-    Mavlink,
-}
-
-/// `[sensor]`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
-#[serde(deny_unknown_fields, default)]
-pub struct SensorConfig {
-    pub source: SensorSource,
-}
-
-/// `[persistence]`: the estimator's state across restarts.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct PersistenceConfig {
-    /// The state file; none: nothing is kept.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub state_file: Option<PathBuf>,
-    /// How often the state is saved.
-    pub save_interval_s: f64,
-    /// A saved state older than this is not resumed: the pack may have been
-    /// used or charged meanwhile.
-    pub max_age_s: f64,
-    /// A rested voltage whose SOC differs from the saved one by more than
-    /// this means another pack: start afresh.
-    pub soc_tolerance_pct: f64,
-}
-
-impl Default for PersistenceConfig {
-    fn default() -> Self {
-        Self {
-            state_file: None,
-            save_interval_s: 5.0,
-            max_age_s: 600.0,
-            soc_tolerance_pct: 3.0,
-        }
-    }
-}
-
-impl PersistenceConfig {
-    pub fn validate(&self) -> Result<(), FieldError> {
-        check_range("save_interval_s", self.save_interval_s, 0.5, 3600.0)?;
-        self.resume_policy().validate()
-    }
-
-    /// The resume rules of [`crate::daemon::state::decide_resume`].
-    pub fn resume_policy(&self) -> crate::daemon::state::ResumePolicy {
-        crate::daemon::state::ResumePolicy {
-            max_age_s: self.max_age_s,
-            soc_tolerance_pct: self.soc_tolerance_pct,
-        }
-    }
-
-    /// The state file: the configured one, else `state.json` in systemd's
-    /// `$STATE_DIRECTORY`, else none.
-    pub fn resolved_state_file(&self) -> Option<PathBuf> {
-        self.state_file.clone().or_else(|| {
-            std::env::var_os("STATE_DIRECTORY")
-                .filter(|d| !d.is_empty())
-                .map(|d| PathBuf::from(d).join("state.json"))
-        })
     }
 }

@@ -2,6 +2,10 @@
 //! Every config and profile section reports through this, so `config check`
 //! can name the offending key path.
 
+mod parse;
+
+pub use parse::parse_toml;
+
 /// A value that parsed but makes no sense, located by its dotted key path
 /// (for example `compensation.kb_min`).
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]

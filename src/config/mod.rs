@@ -1,50 +1,13 @@
 //! The TOML configuration: typed sections with documented defaults,
 //! unknown keys rejected, and validation that names the offending key.
 
-use serde::de::DeserializeOwned;
+mod mavlink;
+mod persistence;
+mod sensor;
 
-/// Parses TOML into `T`, reporting failures as `(key path, message)`. The
-/// message carries the line and column when the parser knows them.
-pub fn parse_toml<T: DeserializeOwned>(text: &str) -> Result<T, (String, String)> {
-    let position = |span: Option<std::ops::Range<usize>>| {
-        span.map(|s| {
-            let before = &text[..s.start.min(text.len())];
-            let line = before.matches('\n').count() + 1;
-            let col = before.len() - before.rfind('\n').map_or(0, |i| i + 1) + 1;
-            format!(" (line {line}, column {col})")
-        })
-        .unwrap_or_default()
-    };
-    let de = toml::Deserializer::parse(text).map_err(|e| {
-        (
-            String::new(),
-            format!("{}{}", e.message(), position(e.span())),
-        )
-    })?;
-    serde_path_to_error::deserialize(de).map_err(|e| {
-        let key = e.path().to_string();
-        let inner = e.into_inner();
-        let key = if key == "." { String::new() } else { key };
-        // A missing field's path is its table's: name the field itself.
-        let key = match missing_field(inner.message()) {
-            Some(field) if key.is_empty() => field.to_string(),
-            Some(field) => format!("{key}.{field}"),
-            None => key,
-        };
-        (
-            key,
-            format!("{}{}", inner.message(), position(inner.span())),
-        )
-    })
-}
-
-/// The field serde reports missing, from its message "missing field `x`".
-fn missing_field(message: &str) -> Option<&str> {
-    message
-        .strip_prefix("missing field `")?
-        .split_once('`')
-        .map(|(field, _)| field)
-}
+pub use mavlink::{MavlinkConfig, SigningConfig};
+pub use persistence::{PersistenceConfig, ResumePolicy};
+pub use sensor::{SensorConfig, SensorSource};
 
 use std::path::{Path, PathBuf};
 
@@ -55,7 +18,7 @@ use crate::battery::profile::{Profile, ProfileError, Thresholds};
 use crate::control::{AltitudeConfig, CompensationConfig, ThrustConfig};
 use crate::hw::AdcConfig;
 use crate::hw::sampler::SamplingConfig;
-use crate::validate::{FieldError, check_range};
+use crate::validate::{FieldError, check_range, parse_toml};
 
 /// The whole configuration file.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
@@ -78,11 +41,11 @@ pub struct Config {
     #[serde(default)]
     pub sampling: SamplingConfig,
     #[serde(default)]
-    pub mavlink: crate::daemon::config::MavlinkConfig,
+    pub mavlink: MavlinkConfig,
     #[serde(default)]
-    pub sensor: crate::daemon::config::SensorConfig,
+    pub sensor: SensorConfig,
     #[serde(default)]
-    pub persistence: crate::daemon::config::PersistenceConfig,
+    pub persistence: PersistenceConfig,
 }
 
 /// Which pack profile to use, and per-installation overrides of it.
