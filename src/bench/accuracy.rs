@@ -243,3 +243,84 @@ pub fn render_table(results: &[CaseResult], cfg: &AccuracyConfig) -> String {
     }
     s
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::battery::estimator::Estimate;
+
+    fn zippy() -> Profile {
+        Profile::builtin("zippy-5000-4s").unwrap()
+    }
+
+    fn sample(t: f64, v: f64, i: f64) -> Sample {
+        Sample::new(Seconds(t), Volts(v), Amps(i))
+    }
+
+    /// Feeds the true voltage and current of an ideal pack straight in.
+    fn ideal_discharge(
+        profile: &Profile,
+        seconds: f64,
+        hz: f64,
+        mut f: impl FnMut(f64, f64, &Estimate),
+    ) {
+        let model = PackModel::new(profile, Mismatch::NONE);
+        let mut pack = PackState::rested(0.95);
+        let mut est = Estimator::new(profile, &EstimatorConfig::default());
+        let dt = 1.0 / hz;
+        let steps = (seconds * hz) as u64;
+        for k in 0..=steps {
+            let t = k as f64 * dt;
+            let i = if t < 10.0 {
+                0.0
+            } else {
+                LoadProfile::Hover.current_a(t - 10.0, &[0.3, 1.7, 4.1])
+            };
+            let e = *est.update(&sample(t, pack.terminal_voltage(&model, i), i));
+            f(t, i, &e);
+            pack.step(&model, i, dt);
+        }
+    }
+
+    #[test]
+    fn coulomb_count_of_a_perfect_sensor_is_the_charge_drawn() {
+        let profile = zippy();
+        let mut charge = 0.0;
+        let mut last: Option<(f64, f64)> = None;
+        let mut consumed = 0.0;
+        ideal_discharge(&profile, 600.0, 10.0, |t, i, e| {
+            if let Some((t0, i0)) = last {
+                charge += 0.5 * (i0 + i) * (t - t0);
+            }
+            last = Some((t, i));
+            consumed = e.consumed_mah;
+        });
+        let expected = charge / 3.6;
+        assert!(expected > 1500.0, "{expected} mAh");
+        assert!(
+            (consumed - expected).abs() <= 0.005 * expected,
+            "{consumed} mAh counted, {expected} mAh drawn"
+        );
+    }
+
+    #[test]
+    fn socpilot_beats_coulomb_counting_on_the_zippy_hover() {
+        let cfg = AccuracyConfig {
+            sample_rate_hz: 20.0,
+            ..AccuracyConfig::default()
+        };
+        let r = run_case(&zippy(), LoadProfile::Hover, &cfg);
+        assert!(
+            r.socpilot.max_pp < r.coulomb_from_full.max_pp,
+            "{:?} vs {:?}",
+            r.socpilot,
+            r.coulomb_from_full
+        );
+        assert!(r.socpilot.rms_pp < r.coulomb_from_full.rms_pp);
+        assert!(
+            r.socpilot.max_pp <= 1.5 && r.socpilot.rms_pp <= 0.7,
+            "{:?}",
+            r.socpilot
+        );
+    }
+}
