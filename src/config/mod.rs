@@ -4,6 +4,7 @@
 mod mavlink;
 mod persistence;
 mod sensor;
+mod thrust;
 
 pub use mavlink::{MavlinkConfig, SigningConfig};
 pub use persistence::{PersistenceConfig, ResumePolicy};
@@ -163,6 +164,7 @@ impl Config {
             .map_err(|e| e.within("compensation"))?;
         self.altitude.validate().map_err(|e| e.within("altitude"))?;
         self.thrust.validate().map_err(|e| e.within("thrust"))?;
+        thrust::check_wire_format(&self.thrust).map_err(|e| e.within("thrust"))?;
         self.safety.validate().map_err(|e| e.within("safety"))?;
         self.mavlink.validate().map_err(|e| e.within("mavlink"))?;
         self.persistence

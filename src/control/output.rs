@@ -22,10 +22,6 @@ use crate::validate::{FieldError, check_below, check_positive, check_range};
 pub const PWM_FLOOR_MS: f64 = 0.8;
 /// Longest pulse any PWM configuration may allow, in ms (see [`PWM_FLOOR_MS`]).
 pub const PWM_CEILING_MS: f64 = 2.2;
-/// Highest RC channel RC_CHANNELS_OVERRIDE can carry.
-pub const RC_CHANNEL_MAX: u8 = 18;
-/// Longest MAVLink parameter id (PARAM_SET's `param_id` is `char[16]`).
-pub const PARAM_ID_MAX_LEN: usize = 16;
 
 /// `thrust.mode`: how (and whether) socpilot commands thrust.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -160,22 +156,10 @@ impl FeedforwardConfig {
     /// over minutes.
     pub const MIN_INTERVAL_FLOOR_MS: u64 = 100;
 
-    /// Checks name, bounds and rates; keys are relative to the section.
+    /// Checks bounds and rates; keys are relative to the section. Whether
+    /// `param_name` is a valid MAVLink parameter id is a wire-format
+    /// question, checked by the config layer through the link.
     pub fn validate(&self) -> Result<(), FieldError> {
-        if let Some(name) = &self.param_name {
-            let ok = !name.is_empty()
-                && name.len() <= PARAM_ID_MAX_LEN
-                && name.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'_');
-            if !ok {
-                return Err(FieldError::new(
-                    "param_name",
-                    format!(
-                        "{name:?} is not a MAVLink parameter id \
-                         (1 to {PARAM_ID_MAX_LEN} characters of A-Z, 0-9, _)"
-                    ),
-                ));
-            }
-        }
         check_range("min", self.min, 0.0, 1.0)?;
         check_range("max", self.max, 0.0, 1.0)?;
         check_below("min", self.min, "max", self.max)?;
@@ -219,17 +203,10 @@ impl Default for RcConfig {
 }
 
 impl RcConfig {
-    /// Checks channel and thrust; keys are relative to the section.
+    /// Checks the thrust; keys are relative to the section. Whether
+    /// `channel` exists in RC_CHANNELS_OVERRIDE is a wire-format question,
+    /// checked by the config layer through the link.
     pub fn validate(&self) -> Result<(), FieldError> {
-        if !(1..=RC_CHANNEL_MAX).contains(&self.channel) {
-            return Err(FieldError::new(
-                "channel",
-                format!(
-                    "{} is not an RC channel (1 to {RC_CHANNEL_MAX})",
-                    self.channel
-                ),
-            ));
-        }
         check_positive("base_thrust_g", self.base_thrust_g)?;
         Ok(())
     }
@@ -654,20 +631,6 @@ mod tests {
             |c| c.feedforward.min_interval_ms = 10,
             "feedforward.min_interval_ms",
         );
-        bad(
-            |c| c.feedforward.param_name = Some(String::new()),
-            "feedforward.param_name",
-        );
-        bad(
-            |c| c.feedforward.param_name = Some("MOT_THST_HOVER_TOO_LONG".into()),
-            "feedforward.param_name",
-        );
-        bad(
-            |c| c.feedforward.param_name = Some("MOT THST".into()),
-            "feedforward.param_name",
-        );
-        bad(|c| c.rc.channel = 0, "rc.channel");
-        bad(|c| c.rc.channel = 19, "rc.channel");
         bad(|c| c.rc.base_thrust_g = -1.0, "rc.base_thrust_g");
         bad(|c| c.pwm.a_ms_per_g = 0.0, "pwm.a_ms_per_g");
         bad(|c| c.pwm.k_ms = f64::NAN, "pwm.k_ms");

@@ -18,7 +18,12 @@ use mavlink::types::CharArray;
 use super::BuildError;
 use super::ids::Identity;
 use crate::control::Command;
-use crate::control::output::{PARAM_ID_MAX_LEN, PWM_CEILING_MS, PWM_FLOOR_MS, RC_CHANNEL_MAX};
+use crate::control::output::{PWM_CEILING_MS, PWM_FLOOR_MS};
+
+/// Longest MAVLink parameter id (PARAM_SET's `param_id` is `char[16]`).
+pub const PARAM_ID_MAX_LEN: usize = 16;
+/// Highest RC channel RC_CHANNELS_OVERRIDE can carry.
+pub const RC_CHANNEL_MAX: u8 = 18;
 
 /// The MAVLink protocol version byte of HEARTBEAT (always 3 for v1/v2).
 pub const MAVLINK_VERSION: u8 = 3;
@@ -337,8 +342,13 @@ pub fn param_value(msg: &MavMessage) -> Option<(Option<ParamId>, &PARAM_VALUE_DA
     }
 }
 
+/// Whether RC_CHANNELS_OVERRIDE carries `channel` (1 to [`RC_CHANNEL_MAX`]).
+pub fn is_rc_channel(channel: u8) -> bool {
+    (1..=RC_CHANNEL_MAX).contains(&channel)
+}
+
 fn check_channel(channel: u8) -> Result<(), BuildError> {
-    if (1..=RC_CHANNEL_MAX).contains(&channel) {
+    if is_rc_channel(channel) {
         Ok(())
     } else {
         Err(BuildError::InvalidRcChannel(channel))
