@@ -5,8 +5,8 @@
 //! The driver is generic over [`embedded_hal::i2c::I2c`], owns the bus while
 //! it lives and hands it back with [`Ad7997::release`]: production runs it on
 //! `linux_embedded_hal::I2cdev` (through [`crate::hw::linux::LinuxI2c`]),
-//! tests on embedded-hal-mock, and the simulator on
-//! [`crate::sim::ad7997::SimAd7997`].
+//! tests on embedded-hal-mock, and the simulator on a simulated chip that
+//! answers the same bus transactions.
 //!
 //! Conversions use the chip's command mode ("mode 2"): the high nibble of
 //! the address-pointer byte asks for a conversion of one channel or of the

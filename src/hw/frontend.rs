@@ -5,8 +5,8 @@
 //!
 //! A code stands for the middle of its quantisation step: code `c` is the
 //! pin voltage `(c + ½) / 1024 · REFIN`. The chip's transitions sit at whole
-//! LSBs (as [`crate::sim::sensors::SensorModel`] models them), so this is
-//! the unbiased inverse.
+//! LSBs (as the simulator's sensor model reproduces them), so this is the
+//! unbiased inverse.
 
 use serde::{Deserialize, Serialize};
 

@@ -4,7 +4,7 @@
 //!
 //! Everything above the bus is generic over [`embedded_hal::i2c::I2c`], so
 //! the same code runs on `/dev/i2c-*`, on embedded-hal-mock in the driver
-//! tests, and on the simulated chip of [`crate::sim::ad7997`].
+//! tests, and on the simulator's simulated chip.
 
 pub mod ad7997;
 pub mod clock;
