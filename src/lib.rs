@@ -38,6 +38,7 @@ pub mod hw;
 pub mod link;
 pub mod monitor;
 pub mod pipeline;
+pub mod plot;
 pub mod sample;
 pub mod sim;
 pub mod units;

@@ -10,6 +10,7 @@ use plotters::coord::Shift;
 use plotters::prelude::*;
 
 use crate::battery::profile::Profile;
+use crate::plot::{BLUE, GREEN, ORANGE, RED, backdrop, draw_legend, label_series};
 
 use super::CalibrateError;
 use super::discharge::DischargeFit;
@@ -50,10 +51,6 @@ pub struct Figure {
     pub panels: Vec<Panel>,
 }
 
-const BLUE: RGBColor = RGBColor(31, 119, 180);
-const ORANGE: RGBColor = RGBColor(255, 127, 14);
-const GREEN: RGBColor = RGBColor(44, 160, 44);
-const RED: RGBColor = RGBColor(214, 39, 40);
 const PURPLE: RGBColor = RGBColor(148, 103, 189);
 const BROWN: RGBColor = RGBColor(140, 86, 75);
 const GREY: RGBColor = RGBColor(127, 127, 127);
@@ -91,7 +88,7 @@ pub fn render(fig: &Figure, dest: &Path) -> Result<Pending, CalibrateError> {
     }
     let height = (260 * fig.panels.len() as u32 + 60).clamp(500, 2000);
     let size = (1000, height);
-    let font = crate::sim::plot::register_font();
+    let font = crate::plot::register_font();
     if extension(dest).as_deref() == Some("svg") {
         let mut text = String::new();
         {
@@ -140,13 +137,7 @@ fn draw<DB: DrawingBackend>(
     text: bool,
     width: u32,
 ) -> Result<(), String> {
-    root.fill(&WHITE).map_err(|e| e.to_string())?;
-    let root = if text {
-        root.titled(&fig.title, ("sans-serif", 22))
-            .map_err(|e| e.to_string())?
-    } else {
-        root.clone()
-    };
+    let root = backdrop(root, &fig.title, text)?;
     let xs = || {
         fig.panels
             .iter()
@@ -198,18 +189,11 @@ fn draw<DB: DrawingBackend>(
                     .map_err(|e| e.to_string())?,
             };
             if legend {
-                drawn
-                    .label(s.label.as_str())
-                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color));
+                label_series(drawn, &s.label, color);
             }
         }
         if legend {
-            chart
-                .configure_series_labels()
-                .background_style(WHITE.mix(0.8))
-                .border_style(BLACK)
-                .draw()
-                .map_err(|e| e.to_string())?;
+            draw_legend(&mut chart)?;
         }
     }
     Ok(())

@@ -731,19 +731,38 @@ mod tests {
         }
     }
 
-    #[test]
-    fn configures_once_then_reads_at_the_rate() {
-        let mut tx = init();
-        tx.extend([good(), good(), good()]);
-        let clock = Arc::new(ManualClock::new(10.0));
-        let mut s = Sampler::new(
-            Mock::new(&tx),
+    /// A sampler on `tx` with the default sampling, 4 cells, on `clock`.
+    fn sampler(tx: &[T], clock: &Arc<ManualClock>) -> Sampler<Mock, Arc<ManualClock>> {
+        Sampler::new(
+            Mock::new(tx),
             &adc(),
             &SamplingConfig::default(),
             4,
             clock.clone(),
         )
-        .unwrap();
+        .unwrap()
+    }
+
+    /// The sample, retries and last failure of a tick's first event, which
+    /// must be a sample.
+    fn first_sample(ev: &[SamplerEvent]) -> (Sample, u32, Option<ReadFailure>) {
+        let SamplerEvent::Sample {
+            sample,
+            retries,
+            last_failure,
+        } = ev[0]
+        else {
+            panic!("{ev:?}")
+        };
+        (sample, retries, last_failure)
+    }
+
+    #[test]
+    fn configures_once_then_reads_at_the_rate() {
+        let mut tx = init();
+        tx.extend([good(), good(), good()]);
+        let clock = Arc::new(ManualClock::new(10.0));
+        let mut s = sampler(&tx, &clock);
         let mut times = vec![];
         for _ in 0..3 {
             let ev = s.step();
@@ -781,23 +800,8 @@ mod tests {
         tx.extend(init());
         tx.push(good());
         let clock = Arc::new(ManualClock::new(0.0));
-        let mut s = Sampler::new(
-            Mock::new(&tx),
-            &adc(),
-            &SamplingConfig::default(),
-            4,
-            clock.clone(),
-        )
-        .unwrap();
-        let ev = s.step();
-        let SamplerEvent::Sample {
-            sample,
-            retries,
-            last_failure,
-        } = ev[0]
-        else {
-            panic!("{ev:?}")
-        };
+        let mut s = sampler(&tx, &clock);
+        let (sample, retries, last_failure) = first_sample(&s.step());
         assert!(sample.is_usable());
         assert_eq!(retries, 1);
         assert_eq!(last_failure, Some(ReadFailure::Bus(nack)));
@@ -818,17 +822,8 @@ mod tests {
             T::write(A, vec![0x03, 0x00]).with_error(ErrorKind::Bus),
         ];
         let clock = Arc::new(ManualClock::new(0.0));
-        let mut s =
-            Sampler::new(Mock::new(&tx), &adc(), &SamplingConfig::default(), 4, clock).unwrap();
-        let ev = s.step();
-        let SamplerEvent::Sample {
-            sample,
-            retries,
-            last_failure,
-        } = ev[0]
-        else {
-            panic!("{ev:?}")
-        };
+        let mut s = sampler(&tx, &clock);
+        let (sample, retries, last_failure) = first_sample(&s.step());
         assert_eq!(sample.validity, Err(InvalidReason::BusError));
         assert!(!sample.is_usable());
         assert_eq!(retries, 2);

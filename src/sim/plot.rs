@@ -7,6 +7,7 @@ use std::path::Path;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
+use crate::plot::{BLUE, GREEN, ORANGE, RED, backdrop, draw_legend, label_series, register_font};
 use crate::sim::trace::TraceRow;
 
 /// What the top panel shows.
@@ -31,44 +32,6 @@ pub enum PlotError {
     NoFont { path: String, tried: String },
     #[error("{path}: {message}")]
     Draw { path: String, message: String },
-}
-
-/// Fonts tried for text, first match wins (SOCPILOT_FONT before these).
-const FONT_PATHS: &[&str] = &[
-    "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
-    "/usr/share/fonts/TTF/DejaVuSans.ttf",
-    "/usr/share/fonts/dejavu/DejaVuSans.ttf",
-    "/usr/share/fonts/truetype/liberation/LiberationSans-Regular.ttf",
-    "/usr/share/fonts/liberation/LiberationSans-Regular.ttf",
-];
-
-/// Registers a system font for plotters' text, once per process (the
-/// simulator's and the calibration plots share it). Returns the paths
-/// tried when none loads.
-pub(crate) fn register_font() -> Result<(), String> {
-    use std::sync::OnceLock;
-    static RESULT: OnceLock<Result<(), String>> = OnceLock::new();
-    RESULT
-        .get_or_init(|| {
-            let env = std::env::var("SOCPILOT_FONT").ok();
-            let candidates: Vec<String> = env
-                .into_iter()
-                .chain(FONT_PATHS.iter().map(|s| s.to_string()))
-                .collect();
-            for path in &candidates {
-                if let Ok(bytes) = std::fs::read(path) {
-                    // plotters keeps fonts for the life of the process.
-                    let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
-                    if plotters::style::register_font("sans-serif", FontStyle::Normal, bytes)
-                        .is_ok()
-                    {
-                        return Ok(());
-                    }
-                }
-            }
-            Err(candidates.join(", "))
-        })
-        .clone()
 }
 
 /// Draws `rows` to `path` (.svg or .png) with `title` on top.
@@ -154,19 +117,11 @@ fn panel<DB: DrawingBackend>(
             .draw_series(LineSeries::new(points, color))
             .map_err(|e| e.to_string())?;
         if text {
-            let c = *color;
-            drawn
-                .label(*name)
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c));
+            label_series(drawn, name, *color);
         }
     }
     if text {
-        chart
-            .configure_series_labels()
-            .background_style(WHITE.mix(0.8))
-            .border_style(BLACK)
-            .draw()
-            .map_err(|e| e.to_string())?;
+        draw_legend(&mut chart)?;
     }
     Ok(())
 }
@@ -178,18 +133,9 @@ fn draw<DB: DrawingBackend>(
     title: &str,
     text: bool,
 ) -> Result<(), String> {
-    root.fill(&WHITE).map_err(|e| e.to_string())?;
-    let root = if text {
-        root.titled(title, ("sans-serif", 22))
-            .map_err(|e| e.to_string())?
-    } else {
-        root.clone()
-    };
+    let root = backdrop(root, title, text)?;
     let areas = root.split_evenly((5, 1));
-    let blue = RGBColor(31, 119, 180);
-    let orange = RGBColor(255, 127, 14);
-    let green = RGBColor(44, 160, 44);
-    let red = RGBColor(214, 39, 40);
+    let (blue, orange, green, red) = (BLUE, ORANGE, GREEN, RED);
     let top_series: Vec<Series<'_>> = match top {
         TopPanel::Altitude => vec![
             ("altitude [m]", blue, Box::new(|r: &TraceRow| r.altitude_m)),
