@@ -7,7 +7,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::battery::table::{Monotonicity, Table};
 use crate::battery::thrust_curve::{CubicBSpline, ThrustCurveSpec};
-use crate::validate::{FieldError, check_below, check_positive, check_range};
+use crate::validate::{FieldError, check_below, check_interval, check_positive, check_range};
 
 /// The profiles compiled into the binary, by name.
 pub const BUILTIN: &[(&str, &str)] = &[
@@ -333,9 +333,12 @@ impl Profile {
             .into());
         }
         check_positive("capacity_mah", spec.capacity_mah)?;
-        check_range("cell_v_min", spec.cell_v_min, 2.0, 4.5)?;
-        check_range("cell_v_max", spec.cell_v_max, 2.0, 4.5)?;
-        check_below("cell_v_min", spec.cell_v_min, "cell_v_max", spec.cell_v_max)?;
+        check_interval(
+            ("cell_v_min", spec.cell_v_min),
+            ("cell_v_max", spec.cell_v_max),
+            2.0,
+            4.5,
+        )?;
         check_positive("max_current_a", spec.max_current_a)?;
         spec.thresholds
             .validate()

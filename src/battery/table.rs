@@ -40,28 +40,47 @@ pub struct Table {
     increasing: bool,
 }
 
+/// The end value that holds at `x` outside the knots `xs` (the lowest for
+/// NaN); `None` inside them.
+fn end_value(xs: &[f64], ys: &[f64], x: f64) -> Option<f64> {
+    let n = xs.len();
+    if x.is_nan() || x <= xs[0] {
+        Some(ys[0])
+    } else if x >= xs[n - 1] {
+        Some(ys[n - 1])
+    } else {
+        None
+    }
+}
+
+/// Refuses the first value of `ys` that goes against the direction
+/// (`increasing`: none may fall; otherwise none may rise).
+fn check_direction(ys: &[f64], increasing: bool) -> Result<(), TableError> {
+    for i in 1..ys.len() {
+        let (prev, y) = (ys[i - 1], ys[i]);
+        if (increasing && y < prev) || (!increasing && y > prev) {
+            return Err(TableError::NotMonotone {
+                index: i,
+                y,
+                prev,
+                expected: if increasing {
+                    "non-decreasing"
+                } else {
+                    "non-increasing"
+                },
+            });
+        }
+    }
+    Ok(())
+}
+
 impl Table {
     /// Builds a table whose values follow `monotonicity`.
     pub fn new(points: &[[f64; 2]], monotonicity: Monotonicity) -> Result<Self, TableError> {
         let table = Self::from_points(points)?;
         let want_increasing = monotonicity == Monotonicity::Increasing;
         if table.increasing != want_increasing && table.ys.first() != table.ys.last() {
-            // Find the first point that breaks the wanted direction.
-            for i in 1..table.ys.len() {
-                let (prev, y) = (table.ys[i - 1], table.ys[i]);
-                if (want_increasing && y < prev) || (!want_increasing && y > prev) {
-                    return Err(TableError::NotMonotone {
-                        index: i,
-                        y,
-                        prev,
-                        expected: if want_increasing {
-                            "non-decreasing"
-                        } else {
-                            "non-increasing"
-                        },
-                    });
-                }
-            }
+            check_direction(&table.ys, want_increasing)?;
         }
         Ok(Self {
             increasing: want_increasing,
@@ -90,24 +109,11 @@ impl Table {
             }
         }
         let increasing = points[points.len() - 1][1] >= points[0][1];
-        for i in 1..points.len() {
-            let (prev, y) = (points[i - 1][1], points[i][1]);
-            if (increasing && y < prev) || (!increasing && y > prev) {
-                return Err(TableError::NotMonotone {
-                    index: i,
-                    y,
-                    prev,
-                    expected: if increasing {
-                        "non-decreasing"
-                    } else {
-                        "non-increasing"
-                    },
-                });
-            }
-        }
+        let ys: Vec<f64> = points.iter().map(|p| p[1]).collect();
+        check_direction(&ys, increasing)?;
         Ok(Self {
             xs: points.iter().map(|p| p[0]).collect(),
-            ys: points.iter().map(|p| p[1]).collect(),
+            ys,
             increasing,
         })
     }
@@ -125,12 +131,8 @@ impl Table {
     /// The value at `x`, clamped to the end values outside the knots.
     /// A NaN `x` yields the value at the lowest knot rather than NaN.
     pub fn eval(&self, x: f64) -> f64 {
-        let n = self.xs.len();
-        if x.is_nan() || x <= self.xs[0] {
-            return self.ys[0];
-        }
-        if x >= self.xs[n - 1] {
-            return self.ys[n - 1];
+        if let Some(y) = end_value(&self.xs, &self.ys, x) {
+            return y;
         }
         let i = self.segment(x);
         let (x0, x1, y0, y1) = (self.xs[i], self.xs[i + 1], self.ys[i], self.ys[i + 1]);
@@ -281,12 +283,8 @@ impl MonotoneCubic {
     /// OCV at `x` percent, clamped to the end values outside the knots (and
     /// the lowest value for NaN).
     pub fn eval(&self, x: f64) -> f64 {
-        let n = self.xs.len();
-        if x.is_nan() || x <= self.xs[0] {
-            return self.ys[0];
-        }
-        if x >= self.xs[n - 1] {
-            return self.ys[n - 1];
+        if let Some(y) = end_value(&self.xs, &self.ys, x) {
+            return y;
         }
         let (i, t) = self.locate(x);
         let h = self.xs[i + 1] - self.xs[i];

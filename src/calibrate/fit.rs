@@ -212,7 +212,8 @@ pub fn fit_piecewise_linear(
     hi: f64,
     interior: &[f64],
 ) -> Result<(PiecewiseLinear, f64), FitError> {
-    let (knots, ata, aty) = pwl_normal_equations(xs, ys, None, lo, hi, interior)?;
+    let knots = pwl_knots(xs, lo, hi, interior)?;
+    let (ata, aty) = pwl_normal_equations(&knots, xs, ys, None);
     let values = solve_spd(ata, aty)?;
     let pwl = PiecewiseLinear { knots, values };
     let rms = rms(xs.iter().zip(ys).map(|(&x, &y)| y - pwl.eval(x)));
@@ -234,7 +235,8 @@ pub fn fit_piecewise_linear_nonincreasing(
     hi: f64,
     interior: &[f64],
 ) -> Result<(PiecewiseLinear, f64, Vec<f64>), FitError> {
-    let (knots, ata, aty) = pwl_normal_equations(xs, ys, weights, lo, hi, interior)?;
+    let knots = pwl_knots(xs, lo, hi, interior)?;
+    let (ata, aty) = pwl_normal_equations(&knots, xs, ys, weights);
     let m = knots.len();
     // group[i]: the tied block of knot i (blocks are contiguous).
     let mut group: Vec<usize> = (0..m).collect();
@@ -278,24 +280,25 @@ pub fn fit_piecewise_linear_nonincreasing(
     }
 }
 
-/// Knots, AᵀWA and AᵀWy of a hat-function least-squares problem.
-type NormalEquations = (Vec<f64>, DMatrix<f64>, DVector<f64>);
-
-/// Knots and normal equations of the hat-function least-squares problem.
-fn pwl_normal_equations(
-    xs: &[f64],
-    ys: &[f64],
-    weights: Option<&[f64]>,
-    lo: f64,
-    hi: f64,
-    interior: &[f64],
-) -> Result<NormalEquations, FitError> {
+/// The knots `lo`, `interior`, `hi`, checked against the data `xs`.
+fn pwl_knots(xs: &[f64], lo: f64, hi: f64, interior: &[f64]) -> Result<Vec<f64>, FitError> {
     check_interior(lo, hi, interior)?;
     let mut knots = vec![lo];
     knots.extend_from_slice(interior);
     knots.push(hi);
     check_spans(&knots, xs, MIN_POINTS_PER_SPAN)?;
+    Ok(knots)
+}
+
+/// AᵀWA and AᵀWy of the hat-function least-squares problem on `knots`.
+fn pwl_normal_equations(
+    knots: &[f64],
+    xs: &[f64],
+    ys: &[f64],
+    weights: Option<&[f64]>,
+) -> (DMatrix<f64>, DVector<f64>) {
     let m = knots.len();
+    let (lo, hi) = (knots[0], knots[m - 1]);
     let mut ata = DMatrix::<f64>::zeros(m, m);
     let mut aty = DVector::<f64>::zeros(m);
     for (k, (&x, &y)) in xs.iter().zip(ys).enumerate() {
@@ -315,7 +318,7 @@ fn pwl_normal_equations(
             }
         }
     }
-    Ok((knots, ata, aty))
+    (ata, aty)
 }
 
 /// Weighted isotonic regression (pool adjacent violators): the

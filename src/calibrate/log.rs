@@ -183,15 +183,8 @@ pub fn open(path: &Path) -> Result<(std::io::BufReader<std::fs::File>, String), 
     Ok((std::io::BufReader::new(file), shown))
 }
 
-/// Reads the requested columns of CSV text from `reader`; `path` names the
-/// source in errors. Rows must all have the header's number of fields.
-pub fn read<R: Read>(
-    mut reader: R,
-    path: &str,
-    request: &Request<'_>,
-) -> Result<Columns, LogError> {
-    // The whole text in memory: the csv crate's own line counter skips
-    // blank and comment lines, so lines are counted here from byte offsets.
+/// The whole of `reader`; `path` names it in errors.
+pub(super) fn read_all<R: Read>(mut reader: R, path: &str) -> Result<Vec<u8>, LogError> {
     let mut buf = Vec::new();
     reader
         .read_to_end(&mut buf)
@@ -199,6 +192,15 @@ pub fn read<R: Read>(
             path: path.to_string(),
             error,
         })?;
+    Ok(buf)
+}
+
+/// Reads the requested columns of CSV text from `reader`; `path` names the
+/// source in errors. Rows must all have the header's number of fields.
+pub fn read<R: Read>(reader: R, path: &str, request: &Request<'_>) -> Result<Columns, LogError> {
+    // The whole text in memory: the csv crate's own line counter skips
+    // blank and comment lines, so lines are counted here from byte offsets.
+    let buf = read_all(reader, path)?;
     let lines = LineIndex::new(&buf);
     let mut rdr = csv::ReaderBuilder::new()
         .has_headers(true)

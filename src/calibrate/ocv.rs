@@ -282,19 +282,24 @@ mod tests {
         13.6 + 3.2 * soc / 100.0 - 0.8 * (-soc / 6.0).exp()
     }
 
-    /// Square wave: `on_s` at `amps`, `off_s` resting, SOC from 100 %, the
-    /// loaded voltage sagging 0.3 V, the rested voltage relaxing with a
-    /// 10 s time constant towards the OCV.
-    fn square(capacity_c: f64, amps: f64, on_s: f64, off_s: f64, until_soc: f64) -> Samples {
-        let mut s = Samples {
-            path: "square.csv".into(),
+    /// A log named `path` with no rows yet.
+    fn no_samples(path: &str) -> Samples {
+        Samples {
+            path: path.into(),
             time_s: vec![],
             current_a: vec![],
             voltage_v: vec![],
             thrust_g: None,
             throttle: None,
             lines: vec![],
-        };
+        }
+    }
+
+    /// Square wave: `on_s` at `amps`, `off_s` resting, SOC from 100 %, the
+    /// loaded voltage sagging 0.3 V, the rested voltage relaxing with a
+    /// 10 s time constant towards the OCV.
+    fn square(capacity_c: f64, amps: f64, on_s: f64, off_s: f64, until_soc: f64) -> Samples {
+        let mut s = no_samples("square.csv");
         let dt = 0.5;
         let mut soc = 100.0;
         let mut t = 0.0f64;
@@ -362,15 +367,7 @@ mod tests {
         let profile = crate::battery::profile::Profile::builtin("zippy-5000-4s").unwrap();
         let model = PackModel::new(&profile, Mismatch::NONE);
         let mut state = PackState::rested(1.0);
-        let mut s = Samples {
-            path: "sq.csv".into(),
-            time_s: vec![],
-            current_a: vec![],
-            voltage_v: vec![],
-            thrust_g: None,
-            throttle: None,
-            lines: vec![],
-        };
+        let mut s = no_samples("sq.csv");
         let dt = 0.1;
         let mut k = 0u64;
         while state.soc > 0.15 {

@@ -36,6 +36,23 @@ pub struct Series {
     pub points: Vec<(f64, f64)>,
 }
 
+impl Series {
+    /// A series labelled `label`.
+    pub fn new(
+        label: impl Into<String>,
+        color: RGBColor,
+        style: Style,
+        points: Vec<(f64, f64)>,
+    ) -> Self {
+        Self {
+            label: label.into(),
+            color,
+            style,
+            points,
+        }
+    }
+}
+
 /// One panel: a y axis and its series over the shared x axis.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Panel {
@@ -248,46 +265,41 @@ fn grid(f: impl Fn(f64) -> f64) -> Vec<(f64, f64)> {
 /// piecewise-linear approximation; the base profile's curves dashed.
 pub fn discharge_figure(fit: &DischargeFit, base: &Profile, title: &str) -> Figure {
     let mut thrust = vec![
-        Series {
-            label: "logged thrust".into(),
-            color: LIGHT,
-            style: Style::Dots(1),
-            points: fit.points.clone(),
-        },
-        Series {
-            label: format!("cubic B-spline (RMS {:.2} g)", fit.thrust.rms),
-            color: BLUE,
-            style: Style::Line,
-            points: grid(|x| fit.thrust.spline.eval(x)),
-        },
+        Series::new("logged thrust", LIGHT, Style::Dots(1), fit.points.clone()),
+        Series::new(
+            format!("cubic B-spline (RMS {:.2} g)", fit.thrust.rms),
+            BLUE,
+            Style::Line,
+            grid(|x| fit.thrust.spline.eval(x)),
+        ),
     ];
     if let Some(c) = &base.thrust_curve {
-        thrust.push(Series {
-            label: format!("{} thrust curve", base.name()),
-            color: GREY,
-            style: Style::Dashed,
-            points: grid(|x| c.eval(x)),
-        });
+        thrust.push(Series::new(
+            format!("{} thrust curve", base.name()),
+            GREY,
+            Style::Dashed,
+            grid(|x| c.eval(x)),
+        ));
     }
     let kb = vec![
-        Series {
-            label: "kb = T_full / T(SOC)".into(),
-            color: BLUE,
-            style: Style::Line,
-            points: fit.kb_curve.clone(),
-        },
-        Series {
-            label: format!("piecewise linear (RMS {:.4})", fit.kb_rms),
-            color: RED,
-            style: Style::Line,
-            points: grid(|x| fit.kb.eval(x)),
-        },
-        Series {
-            label: format!("{} kb", base.name()),
-            color: GREY,
-            style: Style::Dashed,
-            points: grid(|x| base.kb_at(x)),
-        },
+        Series::new(
+            "kb = T_full / T(SOC)",
+            BLUE,
+            Style::Line,
+            fit.kb_curve.clone(),
+        ),
+        Series::new(
+            format!("piecewise linear (RMS {:.4})", fit.kb_rms),
+            RED,
+            Style::Line,
+            grid(|x| fit.kb.eval(x)),
+        ),
+        Series::new(
+            format!("{} kb", base.name()),
+            GREY,
+            Style::Dashed,
+            grid(|x| base.kb_at(x)),
+        ),
     ];
     Figure {
         title: title.to_string(),
@@ -324,40 +336,30 @@ pub fn ocv_figure(fit: &OcvFit, base: &Profile, title: &str) -> Figure {
             Panel {
                 y_label: "voltage [V]".into(),
                 series: vec![
-                    Series {
-                        label: "logged voltage".into(),
-                        color: LIGHT,
-                        style: Style::Dots(1),
-                        points: fit.trace.clone(),
-                    },
-                    Series {
-                        label: format!("relaxed voltage, {} rests", fit.rests.len()),
-                        color: RED,
-                        style: Style::Dots(4),
-                        points: fit.rests.iter().map(|r| (r.soc_pct, r.voltage_v)).collect(),
-                    },
-                    Series {
-                        label: "OCV table".into(),
-                        color: BLUE,
-                        style: Style::Line,
-                        points: table_pts,
-                    },
-                    Series {
-                        label: format!("{} OCV", base.name()),
-                        color: GREY,
-                        style: Style::Dashed,
-                        points: grid(|x| base.ocv.eval(x)),
-                    },
+                    Series::new("logged voltage", LIGHT, Style::Dots(1), fit.trace.clone()),
+                    Series::new(
+                        format!("relaxed voltage, {} rests", fit.rests.len()),
+                        RED,
+                        Style::Dots(4),
+                        fit.rests.iter().map(|r| (r.soc_pct, r.voltage_v)).collect(),
+                    ),
+                    Series::new("OCV table", BLUE, Style::Line, table_pts),
+                    Series::new(
+                        format!("{} OCV", base.name()),
+                        GREY,
+                        Style::Dashed,
+                        grid(|x| base.ocv.eval(x)),
+                    ),
                 ],
             },
             Panel {
                 y_label: "table − base [mV/cell]".into(),
-                series: vec![Series {
-                    label: format!("OCV table − {} OCV", base.name()),
-                    color: GREEN,
-                    style: Style::Line,
-                    points: grid(|x| 1000.0 * (table(x) - base.ocv.eval(x)) / cells),
-                }],
+                series: vec![Series::new(
+                    format!("OCV table − {} OCV", base.name()),
+                    GREEN,
+                    Style::Line,
+                    grid(|x| 1000.0 * (table(x) - base.ocv.eval(x)) / cells),
+                )],
             },
         ],
     }
@@ -399,44 +401,39 @@ pub fn capacity_figure(
             Panel {
                 y_label: "voltage [V]".into(),
                 series: vec![
-                    Series {
-                        label: "logged voltage".into(),
-                        color: BLUE,
-                        style: Style::Line,
-                        points: voltage,
-                    },
-                    Series {
-                        label: format!("cutoff {cutoff_v:.2} V"),
-                        color: RED,
-                        style: Style::Dashed,
-                        points: vec![(0.0, cutoff_v), (x_end.max(rated_here), cutoff_v)],
-                    },
-                    Series {
-                        label: format!(
+                    Series::new("logged voltage", BLUE, Style::Line, voltage),
+                    Series::new(
+                        format!("cutoff {cutoff_v:.2} V"),
+                        RED,
+                        Style::Dashed,
+                        vec![(0.0, cutoff_v), (x_end.max(rated_here), cutoff_v)],
+                    ),
+                    Series::new(
+                        format!(
                             "end of pack: {:.0} mAh drawn (state of health {:.1} %)",
                             mah(r.end.charge_c),
                             r.state_of_health_pct
                         ),
-                        color: GREEN,
-                        style: Style::Line,
-                        points: vertical(mah(r.end.charge_c)),
-                    },
-                    Series {
-                        label: format!("rated: {rated_here:.0} mAh from {start_soc_pct} % SOC"),
-                        color: GREY,
-                        style: Style::Dashed,
-                        points: vertical(rated_here),
-                    },
+                        GREEN,
+                        Style::Line,
+                        vertical(mah(r.end.charge_c)),
+                    ),
+                    Series::new(
+                        format!("rated: {rated_here:.0} mAh from {start_soc_pct} % SOC"),
+                        GREY,
+                        Style::Dashed,
+                        vertical(rated_here),
+                    ),
                 ],
             },
             Panel {
                 y_label: "current [A]".into(),
-                series: vec![Series {
-                    label: format!("current (mean {:.2} A)", r.mean_current_a),
-                    color: ORANGE,
-                    style: Style::Line,
-                    points: current,
-                }],
+                series: vec![Series::new(
+                    format!("current (mean {:.2} A)", r.mean_current_a),
+                    ORANGE,
+                    Style::Line,
+                    current,
+                )],
             },
         ],
     }
@@ -499,14 +496,7 @@ pub fn read_log_from<R: std::io::Read>(
     extra: &[String],
 ) -> Result<Columns, LogError> {
     // Peek the header to pick the time column, then read.
-    let mut buf = Vec::new();
-    let mut reader = reader;
-    reader
-        .read_to_end(&mut buf)
-        .map_err(|error| LogError::Unreadable {
-            path: path.to_string(),
-            error,
-        })?;
+    let buf = log::read_all(reader, path)?;
     let header = csv::ReaderBuilder::new()
         .trim(csv::Trim::All)
         .from_reader(buf.as_slice())

@@ -18,7 +18,7 @@ use serde::{Deserialize, Serialize};
 
 use super::compensator::KbApplication;
 use super::limit::{bound, elapsed};
-use crate::validate::{FieldError, check_below, check_positive, check_range};
+use crate::validate::{FieldError, check_interval, check_positive, check_range};
 
 /// `[altitude]`: gains and limits of the eq. 15 loop. All outputs are thrust
 /// fractions (0 = motors idle, 1 = full throttle).
@@ -70,9 +70,12 @@ impl AltitudeConfig {
         check_range("kff", self.kff, 0.0, 1.0)?;
         check_range("integral_limit", self.integral_limit, 0.0, 1.0)?;
         check_positive("derivative_filter_hz", self.derivative_filter_hz)?;
-        check_range("output_min", self.output_min, 0.0, 1.0)?;
-        check_range("output_max", self.output_max, 0.0, 1.0)?;
-        check_below("output_min", self.output_min, "output_max", self.output_max)?;
+        check_interval(
+            ("output_min", self.output_min),
+            ("output_max", self.output_max),
+            0.0,
+            1.0,
+        )?;
         Ok(())
     }
 }

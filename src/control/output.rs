@@ -14,7 +14,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::limit::{bound, elapsed, slew, to_f32_within};
-use crate::validate::{FieldError, check_below, check_positive, check_range};
+use crate::validate::{FieldError, check_interval, check_positive, check_range};
 
 /// Shortest pulse any PWM configuration may allow, in ms. Servo-style pulses
 /// are nominally 1–2 ms; outside 0.8–2.2 ms autopilots and ESCs reject or
@@ -97,9 +97,12 @@ impl PwmMap {
     pub fn validate(&self) -> Result<(), FieldError> {
         check_positive("a_ms_per_g", self.a_ms_per_g)?;
         check_range("k_ms", self.k_ms, f64::MIN, f64::MAX)?;
-        check_range("min_ms", self.min_ms, PWM_FLOOR_MS, PWM_CEILING_MS)?;
-        check_range("max_ms", self.max_ms, PWM_FLOOR_MS, PWM_CEILING_MS)?;
-        check_below("min_ms", self.min_ms, "max_ms", self.max_ms)?;
+        check_interval(
+            ("min_ms", self.min_ms),
+            ("max_ms", self.max_ms),
+            PWM_FLOOR_MS,
+            PWM_CEILING_MS,
+        )?;
         Ok(())
     }
 }
@@ -160,9 +163,7 @@ impl FeedforwardConfig {
     /// `param_name` is a valid MAVLink parameter id is a wire-format
     /// question, checked by the config layer through the link.
     pub fn validate(&self) -> Result<(), FieldError> {
-        check_range("min", self.min, 0.0, 1.0)?;
-        check_range("max", self.max, 0.0, 1.0)?;
-        check_below("min", self.min, "max", self.max)?;
+        check_interval(("min", self.min), ("max", self.max), 0.0, 1.0)?;
         check_range("base", self.base, self.min, self.max)?;
         check_range("dead_band", self.dead_band, 0.0, self.max - self.min)?;
         check_positive("max_step", self.max_step)?;
@@ -262,9 +263,7 @@ impl ThrustConfig {
     /// relative to the section (`feedforward.base`, `pwm.min_ms`).
     pub fn validate(&self) -> Result<(), FieldError> {
         check_range("rate_hz", self.rate_hz, 2.0, 100.0)?;
-        check_range("min", self.min, 0.0, 1.0)?;
-        check_range("max", self.max, 0.0, 1.0)?;
-        check_below("min", self.min, "max", self.max)?;
+        check_interval(("min", self.min), ("max", self.max), 0.0, 1.0)?;
         check_positive("slew_per_s", self.slew_per_s)?;
         self.feedforward
             .validate()

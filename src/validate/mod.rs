@@ -73,3 +73,16 @@ pub fn check_below(low_key: &str, low: f64, high_key: &str, high: f64) -> Result
         ))
     }
 }
+
+/// Checks a `[low, high]` pair of settings: each within `[min, max]` (as
+/// [`check_range`]) and `low` strictly below `high` (as [`check_below`]).
+pub fn check_interval(
+    (low_key, low): (&str, f64),
+    (high_key, high): (&str, f64),
+    min: f64,
+    max: f64,
+) -> Result<(), FieldError> {
+    check_range(low_key, low, min, max)?;
+    check_range(high_key, high, min, max)?;
+    check_below(low_key, low, high_key, high)
+}
