@@ -1,4 +1,4 @@
-//! The Chen–Rincón-Mora equivalent circuit (PAPER-NOTES.md eqs. 1–11),
+//! The Chen–Rincón-Mora equivalent circuit (the paper's eqs. 1–11),
 //! scaled from the fitted cell to a pack. It is the simulator's truth and
 //! the estimator's model; a [`Mismatch`] makes the two differ.
 

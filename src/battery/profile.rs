@@ -150,7 +150,7 @@ pub fn kb_points_from_segments(segments: &[KbSegment]) -> Result<Vec<[f64; 2]>, 
     Ok(points)
 }
 
-/// Chen–Rincón-Mora cell parameters (PAPER-NOTES.md eqs. 1–6) and how the
+/// Chen–Rincón-Mora cell parameters (the paper's eqs. 1–6) and how the
 /// cell is scaled to this pack.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -250,7 +250,7 @@ pub struct ProfileSpec {
 /// thrust is the bench map's thrust at the throttle's PWM, scaled by
 /// (V / reference_v)^thrust_exponent (thrust ∝ RPM², RPM ∝ duty·V for an
 /// exponent of 2); the current is thrust / (efficiency · V), the paper's
-/// observation that thrust ∝ electrical power (PAPER-NOTES.md section 3).
+/// observation that thrust ∝ electrical power.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ActuatorSpec {

@@ -1,4 +1,4 @@
-//! Coulomb counting (PAPER-NOTES.md eqs. 16–17) over a log, the end of the
+//! Coulomb counting (the paper's eqs. 16–17) over a log, the end of the
 //! pack, and the measured capacity and state of health.
 
 use super::log::{LogError, Samples};

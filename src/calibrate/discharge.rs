@@ -1,5 +1,5 @@
 //! `calibrate discharge`: from a constant-throttle discharge log to the
-//! pack's thrust curve and kb(SOC) (PAPER-NOTES.md section 5). Current is
+//! pack's thrust curve and kb(SOC) (the paper's bench test). Current is
 //! integrated to SOC (eqs. 16–17), thrust is fitted against SOC with a
 //! least-squares cubic B-spline (Table 1's form), normalised to the full
 //! pack and inverted to the thrust bonus kb(SOC) = T_full / T(SOC), and
@@ -54,7 +54,7 @@ pub enum Normalise {
     Spline,
 }
 
-/// Flights end here (PAPER-NOTES.md section 5: the current sensor's ±5 %
+/// Flights end here (in the paper, because the current sensor's ±5 %
 /// leaves no margin below), so fit figures are also given from here up.
 pub const FLOWN_FROM_PCT: f64 = 10.0;
 

@@ -1,5 +1,5 @@
-//! The least-squares fits of the paper's pack characterisation
-//! (PAPER-NOTES.md section 5): a clamped cubic B-spline (Table 1's form),
+//! The least-squares fits of the paper's pack characterisation on the
+//! bench: a clamped cubic B-spline (Table 1's form),
 //! a continuous piecewise-linear function (Table 2's kb segments, without
 //! the gaps), and an isotonic (monotone) regression for the OCV table.
 

@@ -1,4 +1,4 @@
-//! Pack calibration from logs (PAPER-NOTES.md sections 5 and 7): what the
+//! Pack calibration from logs (the paper's bench and OCV tests): what the
 //! paper did by hand in MATLAB. A constant-throttle discharge gives the
 //! thrust curve and kb(SOC) ([`discharge`]), a square-wave discharge the
 //! OCV→SOC table ([`ocv`]), a discharge to the end of the pack its capacity

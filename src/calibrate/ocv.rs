@@ -1,5 +1,5 @@
 //! `calibrate ocv`: the OCV→SOC table from a square-wave discharge
-//! (PAPER-NOTES.md section 7): load on, load off until the voltage
+//! (the paper's OCV test): load on, load off until the voltage
 //! recovers, repeated. Each rest's relaxed voltage (its last second) is
 //! paired with the coulomb-counted SOC (eqs. 16–17) and the pairs are made
 //! monotone by isotonic regression.

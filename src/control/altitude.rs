@@ -1,5 +1,5 @@
 //! The altitude loop of eq. 15: PID plus constant feed-forward, scaled by the
-//! battery gain kb (PAPER-NOTES.md section 4).
+//! battery gain kb as the paper proposes.
 //!
 //! ```text
 //! KbApplication::Output:       u = (kp·e + kI·∫e + kD·de/dt + kff) · kb

@@ -1,7 +1,7 @@
 //! The battery gain kb: the profile's kb(SOC) clamped to configured limits
 //! and slew-rate limited, so the thrust scaling never steps.
 //!
-//! The profile's piecewise-linear kb(SOC) (PAPER-NOTES.md Table 2) has small
+//! The profile's piecewise-linear kb(SOC) (the paper's Table 2) has small
 //! jumps at its seams, and switching compensation on or off would otherwise
 //! step the gain from 1 to kb(SOC) at once (a 25 % thrust step on a half-empty
 //! pack). Both are smoothed here by one rule: the output moves toward its

@@ -1,5 +1,6 @@
 //! Pure control: the battery gain kb(SOC), the eq. 15 altitude loop and the
-//! thrust command for each output mode (PAPER-NOTES.md sections 4–6).
+//! thrust command for each output mode, after Podhradský, Coopmans and
+//! Jensen (2014).
 //!
 //! Like `battery`, nothing here does I/O, reads a clock or spawns tasks: time
 //! arrives as `dt_s` seconds (and, for rate-limited parameter writes, a

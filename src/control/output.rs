@@ -1,7 +1,7 @@
-//! The thrust command for each output mode (DESIGN.md "Interfaces"), and the
-//! bench thrust→PWM map (PAPER-NOTES.md section 5).
+//! The thrust command for each output mode, and the bench thrust→PWM map
+//! (measured in the paper's bench test).
 //!
-//! Whatever the mode, [`ThrustOutput`] enforces DESIGN.md's safety rules for
+//! Whatever the mode, [`ThrustOutput`] enforces socpilot's safety rules for
 //! thrust: every command lies within its configured bounds, changes at a
 //! limited rate, and starts from the autopilot's own value ([`engage`]), so
 //! taking over and handing back are bumpless. It never emits until engaged,
@@ -41,7 +41,7 @@ pub enum ThrustMode {
 }
 
 /// The actuator's thrust→PWM map, `PWM[ms] = a·T[g] + k`, measured on a
-/// bench supply and linear on 300–1700 g (PAPER-NOTES.md section 5), with the
+/// bench supply and linear on 300–1700 g (the paper's bench test), with the
 /// ESC's pulse range.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]

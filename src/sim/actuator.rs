@@ -13,7 +13,7 @@ use crate::control::PwmMap;
 use crate::validate::{FieldError, check_range};
 
 /// The ESC's pulse range: 0 % throttle at 1.1 ms, 100 % at 1.9 ms
-/// (PAPER-NOTES.md section 5).
+/// (the paper's bench ESC).
 pub const ESC_MIN_MS: f64 = 1.1;
 pub const ESC_MAX_MS: f64 = 1.9;
 

@@ -1,5 +1,5 @@
 //! State-of-charge estimation: rest detection and an OCV start, coulomb
-//! counting (PAPER-NOTES.md eqs. 16–17), and an extended Kalman filter on the
+//! counting (the paper's eqs. 16–17), and an extended Kalman filter on the
 //! two-RC model (eqs. 8–11).
 //!
 //! The filter's state is augmented with the error sources that make plain
