@@ -84,6 +84,8 @@ impl SigningConfig {
 }
 
 impl MavlinkConfig {
+    /// Checks endpoints, ids, rates and signing; keys are relative to the
+    /// section.
     pub fn validate(&self) -> Result<(), FieldError> {
         if self.endpoints.is_empty() {
             return Err(FieldError::new("endpoints", "needs at least one endpoint"));

@@ -36,6 +36,8 @@ impl Default for PersistenceConfig {
 }
 
 impl PersistenceConfig {
+    /// Checks the save interval and the resume policy; keys are relative to
+    /// the section.
     pub fn validate(&self) -> Result<(), FieldError> {
         check_range("save_interval_s", self.save_interval_s, 0.5, 3600.0)?;
         self.resume_policy().validate()
