@@ -28,7 +28,7 @@ use socpilot::battery::estimator::{
 use socpilot::battery::model::{Mismatch, PackModel, PackState};
 use socpilot::battery::profile::Profile;
 use socpilot::config::Config;
-use socpilot::daemon::config::SensorSource;
+use socpilot::config::SensorSource;
 use socpilot::daemon::service::{Runtime, run_in};
 use socpilot::hw::clock::MonotonicClock;
 use socpilot::link::ids::{ComponentId, Identity, SystemId};

@@ -19,7 +19,7 @@ mod harness;
 use harness::Harness;
 use socpilot::config::{Config, Settings};
 use socpilot::control::ThrustMode;
-use socpilot::daemon::config::SensorSource;
+use socpilot::config::SensorSource;
 use socpilot::daemon::service::Observation;
 use socpilot::link::endpoint::Signing;
 

@@ -7,7 +7,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::battery::table::{Monotonicity, Table};
 use crate::battery::thrust_curve::{CubicBSpline, ThrustCurveSpec};
-use crate::validate::{FieldError, check_below, check_positive, check_range};
+use crate::validate::{FieldError, check_below, check_interval, check_positive, check_range};
 
 /// The profiles compiled into the binary, by name.
 pub const BUILTIN: &[(&str, &str)] = &[
@@ -150,7 +150,7 @@ pub fn kb_points_from_segments(segments: &[KbSegment]) -> Result<Vec<[f64; 2]>, 
     Ok(points)
 }
 
-/// Chen–Rincón-Mora cell parameters (PAPER-NOTES.md eqs. 1–6) and how the
+/// Chen–Rincón-Mora cell parameters (the paper's eqs. 1–6) and how the
 /// cell is scaled to this pack.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -250,7 +250,7 @@ pub struct ProfileSpec {
 /// thrust is the bench map's thrust at the throttle's PWM, scaled by
 /// (V / reference_v)^thrust_exponent (thrust ∝ RPM², RPM ∝ duty·V for an
 /// exponent of 2); the current is thrust / (efficiency · V), the paper's
-/// observation that thrust ∝ electrical power (PAPER-NOTES.md section 3).
+/// observation that thrust ∝ electrical power.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ActuatorSpec {
@@ -308,7 +308,7 @@ pub struct Profile {
 impl Profile {
     /// Parses and validates a profile from TOML text.
     pub fn from_toml(text: &str) -> Result<Self, ProfileError> {
-        let spec: ProfileSpec = crate::config::parse_toml(text)
+        let spec: ProfileSpec = crate::validate::parse_toml(text)
             .map_err(|(key, message)| ProfileError::Parse { key, message })?;
         Self::from_spec(spec)
     }
@@ -333,9 +333,12 @@ impl Profile {
             .into());
         }
         check_positive("capacity_mah", spec.capacity_mah)?;
-        check_range("cell_v_min", spec.cell_v_min, 2.0, 4.5)?;
-        check_range("cell_v_max", spec.cell_v_max, 2.0, 4.5)?;
-        check_below("cell_v_min", spec.cell_v_min, "cell_v_max", spec.cell_v_max)?;
+        check_interval(
+            ("cell_v_min", spec.cell_v_min),
+            ("cell_v_max", spec.cell_v_max),
+            2.0,
+            4.5,
+        )?;
         check_positive("max_current_a", spec.max_current_a)?;
         spec.thresholds
             .validate()

@@ -1,6 +1,6 @@
-//! Pack calibration from logs: what the paper did by hand in MATLAB. A
-//! constant-throttle discharge gives the thrust curve and kb(SOC)
-//! ([`discharge`]), a square-wave discharge the
+//! Pack calibration from logs (the paper's bench and OCV tests): what the
+//! paper did by hand in MATLAB. A constant-throttle discharge gives the
+//! thrust curve and kb(SOC) ([`discharge`]), a square-wave discharge the
 //! OCV→SOC table ([`ocv`]), a discharge to the end of the pack its capacity
 //! and state of health ([`capacity`]). Results are written into a copy of a
 //! base profile ([`write`](mod@write)) that every other command loads. [`plot`] draws

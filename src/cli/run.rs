@@ -26,7 +26,7 @@ pub(super) fn run(file: Option<&Path>) -> Result<(), RunError> {
     let settings = super::config::load(file)?;
     let runtime = service::new_runtime().map_err(NoRuntime)?;
     // A bench-top run (sensor.source = "sim") reads the simulator's pack.
-    let samples = (settings.config.sensor.source == crate::daemon::config::SensorSource::Sim)
+    let samples = (settings.config.sensor.source == crate::config::SensorSource::Sim)
         .then(crate::sim::bench_top::sampling);
     let service = service::Runtime {
         samples,

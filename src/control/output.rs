@@ -1,7 +1,7 @@
-//! The thrust command for each output mode (DESIGN.md "Interfaces"), and the
-//! bench thrust→PWM map (PAPER-NOTES.md section 5).
+//! The thrust command for each output mode, and the bench thrust→PWM map
+//! (measured in the paper's bench test).
 //!
-//! Whatever the mode, [`ThrustOutput`] enforces DESIGN.md's safety rules for
+//! Whatever the mode, [`ThrustOutput`] enforces socpilot's safety rules for
 //! thrust: every command lies within its configured bounds, changes at a
 //! limited rate, and starts from the autopilot's own value ([`engage`]), so
 //! taking over and handing back are bumpless. It never emits until engaged,
@@ -14,7 +14,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::limit::{bound, elapsed, slew, to_f32_within};
-use crate::validate::{FieldError, check_below, check_positive, check_range};
+use crate::validate::{FieldError, check_interval, check_positive, check_range};
 
 /// Shortest pulse any PWM configuration may allow, in ms. Servo-style pulses
 /// are nominally 1–2 ms; outside 0.8–2.2 ms autopilots and ESCs reject or
@@ -22,10 +22,6 @@ use crate::validate::{FieldError, check_below, check_positive, check_range};
 pub const PWM_FLOOR_MS: f64 = 0.8;
 /// Longest pulse any PWM configuration may allow, in ms (see [`PWM_FLOOR_MS`]).
 pub const PWM_CEILING_MS: f64 = 2.2;
-/// Highest RC channel RC_CHANNELS_OVERRIDE can carry.
-pub const RC_CHANNEL_MAX: u8 = 18;
-/// Longest MAVLink parameter id (PARAM_SET's `param_id` is `char[16]`).
-pub const PARAM_ID_MAX_LEN: usize = 16;
 
 /// `thrust.mode`: how (and whether) socpilot commands thrust.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -45,7 +41,7 @@ pub enum ThrustMode {
 }
 
 /// The actuator's thrust→PWM map, `PWM[ms] = a·T[g] + k`, measured on a
-/// bench supply and linear on 300–1700 g (PAPER-NOTES.md section 5), with the
+/// bench supply and linear on 300–1700 g (the paper's bench test), with the
 /// ESC's pulse range.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -101,9 +97,12 @@ impl PwmMap {
     pub fn validate(&self) -> Result<(), FieldError> {
         check_positive("a_ms_per_g", self.a_ms_per_g)?;
         check_range("k_ms", self.k_ms, f64::MIN, f64::MAX)?;
-        check_range("min_ms", self.min_ms, PWM_FLOOR_MS, PWM_CEILING_MS)?;
-        check_range("max_ms", self.max_ms, PWM_FLOOR_MS, PWM_CEILING_MS)?;
-        check_below("min_ms", self.min_ms, "max_ms", self.max_ms)?;
+        check_interval(
+            ("min_ms", self.min_ms),
+            ("max_ms", self.max_ms),
+            PWM_FLOOR_MS,
+            PWM_CEILING_MS,
+        )?;
         Ok(())
     }
 }
@@ -160,25 +159,11 @@ impl FeedforwardConfig {
     /// over minutes.
     pub const MIN_INTERVAL_FLOOR_MS: u64 = 100;
 
-    /// Checks name, bounds and rates; keys are relative to the section.
+    /// Checks bounds and rates; keys are relative to the section. Whether
+    /// `param_name` is a valid MAVLink parameter id is a wire-format
+    /// question, checked by the config layer through the link.
     pub fn validate(&self) -> Result<(), FieldError> {
-        if let Some(name) = &self.param_name {
-            let ok = !name.is_empty()
-                && name.len() <= PARAM_ID_MAX_LEN
-                && name.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'_');
-            if !ok {
-                return Err(FieldError::new(
-                    "param_name",
-                    format!(
-                        "{name:?} is not a MAVLink parameter id \
-                         (1 to {PARAM_ID_MAX_LEN} characters of A-Z, 0-9, _)"
-                    ),
-                ));
-            }
-        }
-        check_range("min", self.min, 0.0, 1.0)?;
-        check_range("max", self.max, 0.0, 1.0)?;
-        check_below("min", self.min, "max", self.max)?;
+        check_interval(("min", self.min), ("max", self.max), 0.0, 1.0)?;
         check_range("base", self.base, self.min, self.max)?;
         check_range("dead_band", self.dead_band, 0.0, self.max - self.min)?;
         check_positive("max_step", self.max_step)?;
@@ -219,17 +204,10 @@ impl Default for RcConfig {
 }
 
 impl RcConfig {
-    /// Checks channel and thrust; keys are relative to the section.
+    /// Checks the thrust; keys are relative to the section. Whether
+    /// `channel` exists in RC_CHANNELS_OVERRIDE is a wire-format question,
+    /// checked by the config layer through the link.
     pub fn validate(&self) -> Result<(), FieldError> {
-        if !(1..=RC_CHANNEL_MAX).contains(&self.channel) {
-            return Err(FieldError::new(
-                "channel",
-                format!(
-                    "{} is not an RC channel (1 to {RC_CHANNEL_MAX})",
-                    self.channel
-                ),
-            ));
-        }
         check_positive("base_thrust_g", self.base_thrust_g)?;
         Ok(())
     }
@@ -285,9 +263,7 @@ impl ThrustConfig {
     /// relative to the section (`feedforward.base`, `pwm.min_ms`).
     pub fn validate(&self) -> Result<(), FieldError> {
         check_range("rate_hz", self.rate_hz, 2.0, 100.0)?;
-        check_range("min", self.min, 0.0, 1.0)?;
-        check_range("max", self.max, 0.0, 1.0)?;
-        check_below("min", self.min, "max", self.max)?;
+        check_interval(("min", self.min), ("max", self.max), 0.0, 1.0)?;
         check_positive("slew_per_s", self.slew_per_s)?;
         self.feedforward
             .validate()
@@ -654,20 +630,6 @@ mod tests {
             |c| c.feedforward.min_interval_ms = 10,
             "feedforward.min_interval_ms",
         );
-        bad(
-            |c| c.feedforward.param_name = Some(String::new()),
-            "feedforward.param_name",
-        );
-        bad(
-            |c| c.feedforward.param_name = Some("MOT_THST_HOVER_TOO_LONG".into()),
-            "feedforward.param_name",
-        );
-        bad(
-            |c| c.feedforward.param_name = Some("MOT THST".into()),
-            "feedforward.param_name",
-        );
-        bad(|c| c.rc.channel = 0, "rc.channel");
-        bad(|c| c.rc.channel = 19, "rc.channel");
         bad(|c| c.rc.base_thrust_g = -1.0, "rc.base_thrust_g");
         bad(|c| c.pwm.a_ms_per_g = 0.0, "pwm.a_ms_per_g");
         bad(|c| c.pwm.k_ms = f64::NAN, "pwm.k_ms");

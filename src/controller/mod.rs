@@ -26,9 +26,9 @@ use mavlink::MavHeader;
 use mavlink::dialects::common::{MavCmd, MavMessage, MavResult, MavSeverity};
 
 use crate::battery::estimator::{ChargeState, Estimate, Estimator, Faults};
+use crate::config::SensorSource;
 use crate::config::Settings;
 use crate::control::ThrustMode;
-use crate::daemon::config::SensorSource;
 use crate::link::ids::{ComponentId, Identity, SystemId};
 use crate::link::messages::{self, AttitudeHold, CommandContext, CopterMode, params};
 use crate::link::telemetry::{self, BatteryReport, ComponentKind, DataHealth, StatusTextIds};

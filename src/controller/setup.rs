@@ -8,9 +8,9 @@ use std::time::Duration;
 use mavlink::dialects::common::MavSeverity;
 
 use super::{Action, Controller, MAVLINK_SAMPLE_PERIOD_MS};
+use crate::config::SensorSource;
 use crate::config::Settings;
 use crate::control::ThrustMode;
-use crate::daemon::config::SensorSource;
 use crate::link::messages::{self, MessageInterval, ParamId, params};
 use crate::link::tracker::Flavour;
 

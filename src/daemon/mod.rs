@@ -1,7 +1,5 @@
 //! The companion service (`socpilot run`).
 //!
-//! - [`config`]: its configuration sections (`[mavlink]`, `[sensor]`,
-//!   `[persistence]`).
 //! - [`state`]: the estimator's state saved atomically to a checksummed
 //!   file, loaded back with typed errors, and the decision whether a saved
 //!   state may be resumed after a restart.
@@ -11,7 +9,6 @@
 //!   around the controller core ([`crate::controller`]).
 //! - [`replay`]: the service's handlers driven by hand, without sockets.
 
-pub mod config;
 pub mod replay;
 pub mod saver;
 pub mod service;

@@ -20,9 +20,9 @@ use mavlink::MavHeader;
 use mavlink::dialects::common::{MavMessage, MavSeverity};
 use tokio::sync::mpsc;
 
+use crate::config::SensorSource;
 use crate::config::Settings;
 use crate::controller::{Action, Controller};
-use crate::daemon::config::SensorSource;
 use crate::daemon::saver::Saver;
 use crate::daemon::state;
 use crate::hw::clock::{Clock, MonotonicClock};
@@ -561,7 +561,7 @@ const LINK_RECONNECT_MAX: Duration = Duration::from_millis(500);
 /// an unset wall clock: harmless with a stored reservation, fatal to the
 /// link (peers drop the frames) without one.
 fn open_signing_clock(
-    cfg: &crate::daemon::config::SigningConfig,
+    cfg: &crate::config::SigningConfig,
     state_file: Option<&Path>,
     ephemeral: bool,
     wall: WallClock,

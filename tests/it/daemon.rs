@@ -5,9 +5,9 @@
 use std::time::{Duration, Instant};
 
 use mavlink::dialects::common::MavMessage;
+use socpilot::config::SensorSource;
 use socpilot::config::Settings;
 use socpilot::control::ThrustMode;
-use socpilot::daemon::config::SensorSource;
 use socpilot::link::messages::CopterMode;
 use socpilot::sim::autopilot::AutopilotConfig;
 use socpilot::sim::endpoint::Listen;

@@ -13,8 +13,8 @@
 use std::time::{Duration, Instant};
 
 use mavlink::dialects::common::MavMessage;
+use socpilot::config::SensorSource;
 use socpilot::control::ThrustMode;
-use socpilot::daemon::config::SensorSource;
 use socpilot::sim::endpoint::Listen;
 
 use crate::support::fault_rig::{self, Seen, Wire, settings};

@@ -17,9 +17,9 @@ use mavlink::dialects::common::{
     VFR_HUD_DATA,
 };
 use proptest::prelude::*;
+use socpilot::config::SensorSource;
 use socpilot::config::{Config, Settings};
 use socpilot::control::ThrustMode;
-use socpilot::daemon::config::SensorSource;
 use socpilot::daemon::service::Observation;
 
 #[path = "../../fuzz/harness.rs"]

@@ -9,9 +9,9 @@ use std::time::{Duration, Instant};
 
 use mavlink::MavHeader;
 use mavlink::dialects::common::MavMessage;
+use socpilot::config::SensorSource;
 use socpilot::config::{Config, Settings};
 use socpilot::control::ThrustMode;
-use socpilot::daemon::config::SensorSource;
 use socpilot::sim::autopilot::{AutopilotConfig, AutopilotCore, AutopilotStatus};
 use socpilot::sim::endpoint::{Controller, Endpoint, EndpointConfig, Listen, Plant, PointMass};
 

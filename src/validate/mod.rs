@@ -2,6 +2,10 @@
 //! Every config and profile section reports through this, so `config check`
 //! can name the offending key path.
 
+mod parse;
+
+pub use parse::parse_toml;
+
 /// A value that parsed but makes no sense, located by its dotted key path
 /// (for example `compensation.kb_min`).
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
@@ -68,4 +72,17 @@ pub fn check_below(low_key: &str, low: f64, high_key: &str, high: f64) -> Result
             format!("{low_key} ({low}) must be below {high_key} ({high})"),
         ))
     }
+}
+
+/// Checks a `[low, high]` pair of settings: each within `[min, max]` (as
+/// [`check_range`]) and `low` strictly below `high` (as [`check_below`]).
+pub fn check_interval(
+    (low_key, low): (&str, f64),
+    (high_key, high): (&str, f64),
+    min: f64,
+    max: f64,
+) -> Result<(), FieldError> {
+    check_range(low_key, low, min, max)?;
+    check_range(high_key, high, min, max)?;
+    check_below(low_key, low, high_key, high)
 }
