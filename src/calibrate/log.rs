@@ -81,16 +81,6 @@ pub enum LogError {
     Unusable { path: String, what: String },
 }
 
-impl LogError {
-    /// The sysexits code: 66 for an unreadable file, 65 for bad data.
-    pub fn exit_code(&self) -> u8 {
-        match self {
-            LogError::Unreadable { .. } => super::EXIT_NOINPUT,
-            _ => super::EXIT_DATAERR,
-        }
-    }
-}
-
 /// How strictly cells are parsed.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Cells {
@@ -527,7 +517,7 @@ mod tests {
         let e = Samples::read(bad_utf8, "log.csv", false).unwrap_err();
         assert!(matches!(e, LogError::Malformed { line: 2, .. }), "{e}");
         let e = Samples::read_path(Path::new("/nonexistent/log.csv"), false).unwrap_err();
-        assert_eq!(e.exit_code(), crate::calibrate::EXIT_NOINPUT);
+        assert!(matches!(e, LogError::Unreadable { .. }), "{e}");
     }
 
     #[test]

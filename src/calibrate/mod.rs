@@ -20,19 +20,8 @@ pub mod write;
 use crate::battery::profile::ProfileError;
 use log::LogError;
 
-/// sysexits EX_DATAERR: the log (or what it implies) is unusable.
-pub const EXIT_DATAERR: u8 = 65;
-/// sysexits EX_NOINPUT: the log cannot be opened or read.
-pub const EXIT_NOINPUT: u8 = 66;
-/// sysexits EX_CANTCREAT: an output file cannot be written.
-pub const EXIT_CANTCREAT: u8 = 73;
-/// sysexits EX_CONFIG: the base profile is wrong.
-pub const EXIT_CONFIG: u8 = 78;
-/// A bad command-line value (as clap's own usage errors).
-pub const EXIT_USAGE: u8 = 2;
-
-/// Why a calibration or a plot failed. [`CalibrateError::exit_code`] maps
-/// each to its sysexits code.
+/// Why a calibration or a plot failed (the CLI maps each to its sysexits
+/// code).
 #[derive(Debug, thiserror::Error)]
 pub enum CalibrateError {
     #[error(transparent)]
@@ -52,19 +41,4 @@ pub enum CalibrateError {
     Write { path: String, message: String },
     #[error("{0}")]
     Usage(String),
-}
-
-impl CalibrateError {
-    /// The process exit code for this error.
-    pub fn exit_code(&self) -> u8 {
-        match self {
-            CalibrateError::Log(e) => e.exit_code(),
-            CalibrateError::NotInvertible { .. } | CalibrateError::InvalidResult { .. } => {
-                EXIT_DATAERR
-            }
-            CalibrateError::Base { .. } => EXIT_CONFIG,
-            CalibrateError::Write { .. } => EXIT_CANTCREAT,
-            CalibrateError::Usage(_) => EXIT_USAGE,
-        }
-    }
 }

@@ -246,7 +246,6 @@ mod tests {
         spec.kb.segments.as_mut().unwrap()[0].k = 9.0;
         let e = render(&spec, "", "x.csv").unwrap_err();
         assert!(matches!(e, CalibrateError::InvalidResult { .. }), "{e}");
-        assert_eq!(e.exit_code(), super::super::EXIT_DATAERR);
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("p.toml");
         drop(Pending::with_text(&path, "x").unwrap());
@@ -270,6 +269,6 @@ mod tests {
             "zippy-5000-4s"
         );
         let e = resolve_base(Some("/no/such/profile.toml")).unwrap_err();
-        assert_eq!(e.exit_code(), super::super::EXIT_CONFIG);
+        assert!(matches!(e, CalibrateError::Base { .. }), "{e}");
     }
 }
