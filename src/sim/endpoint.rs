@@ -2,34 +2,35 @@
 //!
 //! [`Endpoint`] runs an [`AutopilotCore`] against a world (a [`Plant`]) at
 //! a fixed physics rate on simulated time that follows the wall clock
-//! (optionally sped up), and talks MAVLink 2 over UDP, TCP or anything
-//! rust-mavlink's `connect_async` opens. It serves `socpilot sim
-//! --autopilot-only` for external clients (pymavlink, MAVProxy), the
-//! daemon's `--realtime` SITL, and the integration tests, which bind
-//! `127.0.0.1:0` ([`Listen::Udp`] / [`Listen::Tcp`] from an already bound
-//! socket) and talk to it as a peer. Shutdown is a future, as in
-//! mini-redis, so a test stops it deterministically and gets the core and
-//! the plant back to inspect.
+//! (optionally sped up), and talks MAVLink 2 over UDP, TCP or a serial
+//! port on the daemon's own link layer ([`crate::link::endpoint`]). It
+//! serves `socpilot sim --autopilot-only` for external clients (pymavlink,
+//! MAVProxy), the daemon's `--realtime` SITL, and the integration tests,
+//! which bind `127.0.0.1:0` ([`Listen::Udp`] / [`Listen::Tcp`] from an
+//! already bound socket) and talk to it as a peer. Shutdown is a future, as
+//! in mini-redis, so a test stops it deterministically and gets the core
+//! and the plant back to inspect.
 //!
 //! The network never stalls the physics: a link task owns the connection
-//! (re-accepting TCP clients, reopening outgoing links with back-off) and
-//! exchanges messages with the physics loop through bounded queues; when
-//! the outgoing queue is full, telemetry is dropped and counted.
-//! Malformed frames are logged and skipped.
+//! (re-accepting TCP clients, reopening outgoing links and lost sockets
+//! with back-off) and exchanges messages with the physics loop through
+//! bounded queues; when the outgoing queue is full, telemetry is dropped
+//! and counted. Malformed frames are logged and skipped. Unlike the
+//! daemon's links, MAVLink 1 frames are accepted too, as ArduPilot does.
 
 use std::future::Future;
 use std::net::SocketAddr;
-use std::sync::Arc;
 use std::time::Duration;
 
+use mavlink::MavHeader;
 use mavlink::dialects::common::MavMessage;
-use mavlink::error::MessageReadError;
-use mavlink::{AsyncConnectable, AsyncMavConnection, MavHeader, TcpConfig, UdpConfig, UdpMode};
 use tokio::sync::{mpsc, watch};
 use tokio::time::Instant;
 
 use super::autopilot::{AutopilotCore, AutopilotSensors, AutopilotStatus};
-use crate::link::endpoint::{EndpointSpec, Signing};
+use crate::link::endpoint::{
+    BoundSocket, EndpointSpec, HostPort, Link, LinkOptions, Reception, Signing,
+};
 use crate::units::Seconds;
 
 /// The world the fake autopilot flies: advanced by `dt` seconds with the
@@ -153,10 +154,11 @@ pub enum EndpointError {
 #[derive(Debug)]
 pub enum Listen {
     /// A bound UDP socket, `udpin` semantics: replies go to whoever sent
-    /// the last datagram, and nothing is sent before the first one.
+    /// the latest frame (even one refused), and nothing is sent before the
+    /// first one.
     Udp(std::net::UdpSocket),
-    /// A bound TCP listener: one client at a time; when it leaves, the next
-    /// is accepted.
+    /// A bound TCP listener, `tcpin` semantics: one client at a time; when
+    /// it leaves, the next is accepted, and a newer client replaces it.
     Tcp(std::net::TcpListener),
     /// Any other connection string (`udpout:`, `tcpout:`, `serial:`),
     /// opened by the daemon's own link layer and reopened with back-off
@@ -193,6 +195,30 @@ impl Listen {
             Self::Udp(s) => s.local_addr().ok(),
             Self::Tcp(l) => l.local_addr().ok(),
             Self::Connect(_) => None,
+        }
+    }
+
+    /// The link layer's endpoint for this: the spec, and the socket for a
+    /// bound listener.
+    fn into_endpoint(self) -> Result<(EndpointSpec, Option<BoundSocket>), String> {
+        let host_port = |a: SocketAddr| HostPort {
+            host: a.ip().to_string(),
+            port: a.port(),
+        };
+        let unbound = |e: std::io::Error| format!("a socket without an address: {e}");
+        match self {
+            Self::Udp(s) => {
+                let spec = EndpointSpec::UdpIn(host_port(s.local_addr().map_err(unbound)?));
+                Ok((spec, Some(BoundSocket::Udp(s))))
+            }
+            Self::Tcp(l) => {
+                let spec = EndpointSpec::TcpIn(host_port(l.local_addr().map_err(unbound)?));
+                Ok((spec, Some(BoundSocket::Tcp(l))))
+            }
+            Self::Connect(s) => match s.parse() {
+                Ok(spec) => Ok((spec, None)),
+                Err(e) => Err(format!("{e}")),
+            },
         }
     }
 
@@ -284,7 +310,7 @@ pub struct Finished<P> {
     pub plant: P,
     /// Simulated time reached.
     pub sim_time: Seconds,
-    /// Outgoing messages dropped because the link was slow or absent.
+    /// Outgoing messages dropped because the link was slow or lost.
     pub dropped: u64,
     /// Simulated time lost because the host could not keep up.
     pub lag: Seconds,
@@ -370,7 +396,7 @@ impl<P: Plant> Endpoint<P> {
         let describe = listen.describe();
         let (in_tx, mut in_rx) = mpsc::channel::<Frame>(config.queue_len);
         let (out_tx, out_rx) = mpsc::channel::<Frame>(config.queue_len);
-        let link = tokio::spawn(link_task(listen, signing, in_tx, out_rx));
+        let link = tokio::spawn(link_task(listen, signing, config.queue_len, in_tx, out_rx));
         tracing::info!(link = %describe, physics_hz = config.physics_hz, speedup = config.speedup,
             "fake autopilot {} running", core.identity());
 
@@ -437,17 +463,18 @@ impl<P: Plant> Endpoint<P> {
                 }
             }
         }
-        link.abort();
-        tracing::info!(
-            sim_s = sim_t,
-            dropped = sender.dropped,
-            "fake autopilot stopped"
-        );
+        // Closing both queues stops the link task, which shuts the link
+        // down (its socket closed) before handing back its drops.
+        let dropped = sender.dropped;
+        drop(sender);
+        drop(in_rx);
+        let dropped = dropped + link.await.unwrap_or(0);
+        tracing::info!(sim_s = sim_t, dropped, "fake autopilot stopped");
         Ok(Finished {
             core,
             plant,
             sim_time: Seconds(sim_t),
-            dropped: sender.dropped,
+            dropped,
             lag: Seconds(lag),
         })
     }
@@ -476,168 +503,43 @@ impl Sender {
     }
 }
 
-/// Where the link task gets connections from.
-enum Source {
-    Udp(Option<std::net::UdpSocket>),
-    Tcp(tokio::net::TcpListener),
-}
-
-type Connection = mavlink::AsyncConnection<MavMessage>;
-
-impl Source {
-    /// The next connection. `Ok(None)`: there will never be another.
-    async fn open(&mut self) -> std::io::Result<Option<Connection>> {
-        let conn = match self {
-            Self::Udp(socket) => match socket.take() {
-                Some(s) => {
-                    UdpConfig::from_socket(s, UdpMode::Udpin)?
-                        .connect_async::<MavMessage>()
-                        .await?
-                }
-                None => return Ok(None),
-            },
-            Self::Tcp(listener) => {
-                let (stream, peer) = listener.accept().await?;
-                tracing::info!(%peer, "MAVLink TCP client connected");
-                TcpConfig::from_stream(stream.into_std()?)?
-                    .connect_async::<MavMessage>()
-                    .await?
-            }
-        };
-        Ok(Some(conn))
-    }
-
-    fn is_stream(&self) -> bool {
-        !matches!(self, Self::Udp(_))
-    }
-}
-
-/// Why one connection ended.
-enum Ended {
-    /// The physics side is gone: stop.
-    Closed,
-    Lost(String),
-}
-
-/// Owns the connection: opens it (again), forwards what arrives to the
-/// physics loop and sends what it produces. Runs until aborted or until
-/// the physics side closes its queues.
+/// Owns the connection: runs it on the daemon's own link layer, so the
+/// fake autopilot's UDP, TCP and serial endpoints are opened, re-accepted
+/// and reopened with back-off by the same code as the daemon's, and its
+/// frames cut, checked and signed the same way. Forwards what arrives to
+/// the physics loop and queues what the physics sends (the link drops the
+/// oldest when its queue is full, and counts it). Runs until the physics
+/// side closes its queues, then shuts the link down, so its socket is
+/// closed when this returns; returns how many frames the link dropped.
 async fn link_task(
     listen: Listen,
     signing: Option<Signing>,
+    queue_len: usize,
     inbound: mpsc::Sender<Frame>,
     mut outbound: mpsc::Receiver<Frame>,
-) {
-    let mut source = match listen {
-        Listen::Udp(s) => Source::Udp(Some(s)),
-        Listen::Tcp(l) => {
-            let converted = l
-                .set_nonblocking(true)
-                .and_then(|()| tokio::net::TcpListener::from_std(l));
-            match converted {
-                Ok(l) => Source::Tcp(l),
-                Err(e) => {
-                    tracing::error!("cannot listen for MAVLink TCP clients: {e}");
-                    return;
-                }
-            }
-        }
-        Listen::Connect(s) => return relay_via_link(s, signing, inbound, outbound).await,
-    };
-    let mut backoff = Duration::from_millis(250);
-    loop {
-        // While there is no connection, what the physics sends is dropped.
-        let opened = tokio::select! {
-            r = source.open() => r,
-            () = discard(&mut outbound) => return,
-        };
-        let mut conn = match opened {
-            Ok(Some(c)) => c,
-            Ok(None) => {
-                tracing::error!("MAVLink link closed and cannot be reopened");
-                discard(&mut outbound).await;
-                return;
-            }
-            Err(e) => {
-                tracing::warn!("cannot open the MAVLink link: {e}; retrying in {backoff:?}");
-                tokio::select! {
-                    () = tokio::time::sleep(backoff) => {}
-                    () = discard(&mut outbound) => return,
-                }
-                backoff = (backoff * 2).min(Duration::from_secs(5));
-                continue;
-            }
-        };
-        backoff = Duration::from_millis(250);
-        // Like ArduPilot, accept MAVLink 1 frames too (MAVProxy starts with
-        // them); send MAVLink 2.
-        conn.set_allow_recv_any_version(true);
-        if let Some(s) = &signing {
-            conn.setup_signing(Some(s.config()));
-        }
-        let conn = Arc::new(conn);
-        let stream = source.is_stream();
-        let reader = async {
-            loop {
-                match conn.recv().await {
-                    Ok(frame) => {
-                        if inbound.send(frame).await.is_err() {
-                            return Ended::Closed;
-                        }
-                    }
-                    Err(MessageReadError::Parse(e)) => {
-                        tracing::debug!("skipping a malformed MAVLink frame: {e}");
-                    }
-                    Err(MessageReadError::Io(e)) => return Ended::Lost(e.to_string()),
-                }
-            }
-        };
-        let writer = async {
-            while let Some((h, m)) = outbound.recv().await {
-                if let Err(e) = conn.send(&h, &m).await {
-                    if stream {
-                        return Ended::Lost(e.to_string());
-                    }
-                    tracing::debug!("MAVLink send failed: {e}");
-                }
-            }
-            Ended::Closed
-        };
-        let ended = tokio::select! {
-            e = reader => e,
-            e = writer => e,
-        };
-        match ended {
-            Ended::Closed => return,
-            Ended::Lost(why) => tracing::info!("MAVLink link lost ({why}); reopening"),
-        }
-    }
-}
-
-/// The outgoing endpoints (`udpout:`, `tcpout:`, `serial:`) run on the
-/// daemon's own link layer: it reopens a lost serial device or TCP peer
-/// with back-off instead of spinning on EIO as rust-mavlink's connection
-/// does. Its frames are MAVLink 2, as the daemon's are.
-async fn relay_via_link(
-    spec: String,
-    signing: Option<Signing>,
-    inbound: mpsc::Sender<Frame>,
-    mut outbound: mpsc::Receiver<Frame>,
-) {
-    let spec: crate::link::endpoint::EndpointSpec = match spec.parse() {
-        Ok(s) => s,
+) -> u64 {
+    let endpoint = match listen.into_endpoint() {
+        Ok(e) => e,
         Err(e) => {
-            tracing::error!("fake autopilot endpoint {spec:?}: {e}");
+            tracing::error!("fake autopilot endpoint: {e}");
             discard(&mut outbound).await;
-            return;
+            return 0;
         }
     };
     let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
-    let (mut link, supervisor) = crate::link::endpoint::Link::spawn(
-        vec![spec],
-        crate::link::endpoint::LinkOptions {
+    let (mut link, supervisor) = Link::spawn_with(
+        vec![endpoint],
+        LinkOptions {
             signing,
-            ..Default::default()
+            send_queue: queue_len,
+            ..LinkOptions::default()
+        },
+        // Like ArduPilot, accept MAVLink 1 frames too (MAVProxy starts with
+        // them), send MAVLink 2, and on udpin reply to whoever sent the
+        // latest frame, heard or not.
+        Reception {
+            mavlink1: true,
+            udp_peer_from_any_frame: true,
         },
         async move {
             let _ = stop_rx.await;
@@ -662,7 +564,10 @@ async fn relay_via_link(
         }
     }
     let _ = stop_tx.send(());
-    let _ = supervisor.await;
+    if let Err(e) = supervisor.await {
+        tracing::error!("the fake autopilot's link ended abnormally: {e}");
+    }
+    link.status().iter().map(|s| s.dropped).sum()
 }
 
 /// Drains `rx` until it closes.

@@ -42,17 +42,6 @@ fn raw_len(raw: &MAVLinkMessageRaw) -> u64 {
     }
 }
 
-/// Whether a link passes MAVLink 1 frames on. The daemon's links refuse
-/// them (signing needs MAVLink 2); the fake autopilot accepts them, as
-/// ArduPilot does (MAVProxy starts with MAVLink 1), unless signing is
-/// enforced: they cannot be signed, and rust-mavlink's `allow_unsigned`
-/// refuses them too.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub(crate) enum Mavlink1 {
-    Refuse,
-    Accept,
-}
-
 /// The receiving half of every endpoint, without its transport: cuts
 /// frames out of a byte stream with rust-mavlink's reader and judges each
 /// as described under "What counts as what" in the module docs. Public so
@@ -65,7 +54,7 @@ pub struct FrameReader<'a, R> {
     /// recognised.
     verifier: Option<(&'a Mutex<Verifier>, &'a SigningClock)>,
     frame_bytes: u64,
-    /// Whether MAVLink 1 frames are accepted (see [`Mavlink1`]).
+    /// Whether MAVLink 1 frames are accepted.
     mavlink1: bool,
 }
 
@@ -115,7 +104,7 @@ impl<'a, R: AsyncRead + Unpin> FrameReader<'a, R> {
     }
 
     /// Bytes read so far that were not part of a frame
-    /// ([`Rejected::skipped_bytes`]).
+    /// ([`Rejected::skipped_bytes`](super::Rejected::skipped_bytes)).
     pub fn skipped_bytes(&self) -> u64 {
         self.bytes_read().saturating_sub(self.frame_bytes)
     }
@@ -136,11 +125,11 @@ impl<'a, R: AsyncRead + Unpin> FrameReader<'a, R> {
 pub struct Accepted {
     pub header: MavHeader,
     pub msg: MavMessage,
-    /// Whether its signature was verified (see [`Received::signed`]).
+    /// Whether its signature was verified (see [`Received::signed`](super::Received::signed)).
     pub signed: bool,
 }
 
-/// Why a CRC-valid frame was not passed on; counted in [`Rejected`].
+/// Why a CRC-valid frame was not passed on; counted in [`Rejected`](super::Rejected).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Rejection {
     MavLink1,

@@ -25,9 +25,9 @@
 //! # Why not rust-mavlink's `AsyncConnection`
 //! The transports are the same tokio sockets and tokio-serial ports
 //! rust-mavlink opens, and frames are cut and CRC-checked by rust-mavlink's
-//! own [`AsyncMavlinkReader`]; frames are encoded by it too, and signed and
+//! own [`AsyncMavlinkReader`](mavlink::AsyncMavlinkReader); frames are encoded by it too, and signed and
 //! verified with its SHA-256-48 by [`crate::link::signing`], whose
-//! timestamps come from a [`SigningClock`] that survives restarts and
+//! timestamps come from a [`SigningClock`](crate::link::sign_clock::SigningClock) that survives restarts and
 //! clock steps (rust-mavlink's `SigningData` follows the wall clock only
 //! and cannot be seeded). The connection object on top
 //! is not used because it hides what a daemon has to report and act on
@@ -87,8 +87,8 @@ mod transport;
 
 use std::sync::{Mutex, MutexGuard};
 
-pub(crate) use frames::Mavlink1;
 pub use frames::{Accepted, FrameReader, Rejection};
+pub(crate) use options::Reception;
 pub use options::{LinkOptions, Signing};
 pub use spec::{EndpointSpec, HostPort, SpecError, SpecProblem};
 pub use status::{EndpointId, EndpointStatus, LinkState, Received, Rejected};

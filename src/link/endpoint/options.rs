@@ -9,7 +9,7 @@ use crate::link::sign_clock::SigningClock;
 /// link).
 pub use crate::link::signing::SigningSetup as Signing;
 
-/// How a [`Link`] behaves.
+/// How a [`Link`](super::Link) behaves.
 #[derive(Debug, Clone, PartialEq)]
 pub struct LinkOptions {
     /// Signing for all endpoints; `None`: send unsigned, accept anything.
@@ -44,6 +44,23 @@ impl Default for LinkOptions {
             send_queue: 256,
         }
     }
+}
+
+/// How a link treats what it receives, beyond [`LinkOptions`], for the
+/// crate's own peers. The daemon's links are strict (the default); the
+/// fake autopilot's behave as its rust-mavlink connection did, which is
+/// what ArduPilot does too.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub(crate) struct Reception {
+    /// Pass MAVLink 1 frames on (MAVProxy starts with them), unless
+    /// signing is enforced: they cannot be signed, and rust-mavlink's
+    /// `allow_unsigned` refuses them too.
+    pub(crate) mavlink1: bool,
+    /// On `udpin`, make the sender of any CRC-valid frame the reply
+    /// address, even of one refused (unsigned, wrongly signed), so a peer
+    /// with the wrong key still hears, and refuses, what is sent to it.
+    /// Otherwise only an accepted frame from an allowed system does.
+    pub(crate) udp_peer_from_any_frame: bool,
 }
 
 #[cfg(test)]

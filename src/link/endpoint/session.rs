@@ -11,7 +11,7 @@ use tokio::net::{TcpListener, TcpStream, UdpSocket};
 use tokio::sync::{mpsc, watch};
 use tokio::time::Instant;
 
-use super::frames::{Accepted, FrameReader, Mavlink1};
+use super::frames::{Accepted, FrameReader};
 use super::lock;
 use super::spec::EndpointSpec;
 use super::status::{LinkState, Received};
@@ -83,7 +83,7 @@ pub(super) async fn session(
             .as_ref()
             .zip(ctx.shared.signer.as_ref().map(|s| &*s.clock)),
     )
-    .accepting_mavlink1(ctx.shared.mavlink1 == Mavlink1::Accept && !enforcing);
+    .accepting_mavlink1(ctx.shared.reception.mavlink1 && !enforcing);
     let stream = matches!(tx, Tx::Stream(_));
 
     let read_loop = async {
@@ -121,12 +121,14 @@ pub(super) async fn session(
                 Err(why) => (None, Some(why)),
             };
             // For udpin, the sender of an accepted frame (from an allowed
-            // system, if any are set) becomes the peer.
-            let may_lead = accepted.as_ref().is_some_and(|r| {
-                ctx.shared.udp_peer_systems.as_ref().is_none_or(|allowed| {
-                    u8::try_from(r.header.system_id).is_ok_and(|s| allowed.contains(&s))
-                })
-            });
+            // system, if any are set) becomes the peer; or of any frame,
+            // where reception says so.
+            let may_lead = ctx.shared.reception.udp_peer_from_any_frame
+                || accepted.as_ref().is_some_and(|r| {
+                    ctx.shared.udp_peer_systems.as_ref().is_none_or(|allowed| {
+                        u8::try_from(r.header.system_id).is_ok_and(|s| allowed.contains(&s))
+                    })
+                });
             let new_peer = if is_udp_in && may_lead {
                 let from = *lock(&src);
                 let mut d = lock(&dest);

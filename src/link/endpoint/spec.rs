@@ -32,7 +32,7 @@ impl fmt::Display for HostPort {
 pub enum EndpointSpec {
     /// `udpin:HOST:PORT`: listen on a UDP port; replies go to the sender of
     /// the latest accepted frame, nothing is sent before the first.
-    /// Port 0 binds a free port ([`LinkHandle::local_addr`] tells which).
+    /// Port 0 binds a free port ([`LinkHandle::local_addr`](super::LinkHandle::local_addr) tells which).
     UdpIn(HostPort),
     /// `udpout:HOST:PORT`: send to a UDP address (a ground station) from a
     /// free local port, and receive its replies.

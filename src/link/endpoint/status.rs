@@ -12,7 +12,7 @@ use tokio::time::Instant;
 use super::frames::Rejection;
 use super::spec::EndpointSpec;
 
-/// One endpoint of a link: its index in the list given to [`Link::spawn`].
+/// One endpoint of a link: its index in the list given to [`Link::spawn`](super::Link::spawn).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
 pub struct EndpointId(pub usize);
 
@@ -79,7 +79,7 @@ pub struct EndpointStatus {
     /// The latest failure or transient error, with the endpoint's own
     /// wording (e.g. "connection refused", "Input/output error").
     pub last_error: Option<String>,
-    /// Frames accepted and passed to [`LinkHandle::recv`].
+    /// Frames accepted and passed to [`LinkHandle::recv`](super::LinkHandle::recv).
     pub frames_in: u64,
     /// Frames written to the transport.
     pub frames_out: u64,

@@ -16,9 +16,8 @@ use tokio::task::JoinHandle;
 use tokio::time::Instant;
 
 use super::backoff::Backoff;
-use super::frames::Mavlink1;
 use super::lock;
-use super::options::{LinkOptions, Signing};
+use super::options::{LinkOptions, Reception, Signing};
 use super::queue::{Frame, Offer, OutQueue};
 use super::session::{Ended, session};
 use super::spec::EndpointSpec;
@@ -49,17 +48,18 @@ impl Link {
         shutdown: impl Future<Output = ()> + Send + 'static,
     ) -> (LinkHandle, JoinHandle<()>) {
         let endpoints = specs.into_iter().map(|spec| (spec, None)).collect();
-        Self::spawn_with(endpoints, options, Mavlink1::Refuse, shutdown)
+        Self::spawn_with(endpoints, options, Reception::default(), shutdown)
     }
 
     /// As [`spawn`](Self::spawn), for the crate's own peers: a listener may
     /// come with the socket its caller bound already (which the link then
-    /// keeps, as it keeps its own), and MAVLink 1 frames may be accepted.
+    /// keeps, as it keeps its own), and reception may be relaxed as
+    /// [`Reception`] says.
     /// The fake autopilot runs its traffic through here.
     pub(crate) fn spawn_with(
         specs: Vec<(EndpointSpec, Option<BoundSocket>)>,
         options: LinkOptions,
-        mavlink1: Mavlink1,
+        reception: Reception,
         shutdown: impl Future<Output = ()> + Send + 'static,
     ) -> (LinkHandle, JoinHandle<()>) {
         let reconnect_min = options.reconnect_min.max(Duration::from_millis(1));
@@ -94,7 +94,7 @@ impl Link {
             }),
             sequences: Mutex::new(HashMap::new()),
             udp_peer_systems: options.udp_peer_systems.clone(),
-            mavlink1,
+            reception,
         });
         let mut tasks = Vec::with_capacity(starts.len());
         for (id, bound) in starts {
@@ -277,8 +277,8 @@ pub(super) struct Shared {
     pub(super) sequences: Mutex<HashMap<(u32, u8), u8>>,
     /// See [`LinkOptions::udp_peer_systems`].
     pub(super) udp_peer_systems: Option<Vec<u8>>,
-    /// Whether MAVLink 1 frames are passed on.
-    pub(super) mavlink1: Mavlink1,
+    /// See [`Reception`].
+    pub(super) reception: Reception,
 }
 
 impl Shared {
@@ -473,7 +473,7 @@ impl Shared {
             signer,
             sequences: Mutex::new(HashMap::new()),
             udp_peer_systems: None,
-            mavlink1: Mavlink1::Refuse,
+            reception: Reception::default(),
         }
     }
 }
