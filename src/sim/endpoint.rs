@@ -11,25 +11,25 @@
 //! in mini-redis, so a test stops it deterministically and gets the core
 //! and the plant back to inspect.
 //!
-//! The network never stalls the physics: a link task owns the connection
-//! (re-accepting TCP clients, reopening outgoing links and lost sockets
-//! with back-off) and exchanges messages with the physics loop through
-//! bounded queues; when the outgoing queue is full, telemetry is dropped
-//! and counted. Malformed frames are logged and skipped. Unlike the
+//! The network never stalls the physics: the link's tasks own the
+//! connection (re-accepting TCP clients, reopening outgoing links and lost
+//! sockets with back-off) and exchange messages with the physics loop
+//! through bounded queues; when the outgoing queue is full, the oldest
+//! telemetry is dropped and counted. Malformed frames are logged and skipped. Unlike the
 //! daemon's links, MAVLink 1 frames are accepted too, as ArduPilot does.
 
 use std::future::Future;
 use std::net::SocketAddr;
 use std::time::Duration;
 
-use mavlink::MavHeader;
 use mavlink::dialects::common::MavMessage;
 use tokio::sync::{mpsc, watch};
+use tokio::task::JoinHandle;
 use tokio::time::Instant;
 
 use super::autopilot::{AutopilotCore, AutopilotSensors, AutopilotStatus};
 use crate::link::endpoint::{
-    BoundSocket, EndpointSpec, HostPort, Link, LinkOptions, Reception, Signing,
+    BoundSocket, EndpointSpec, HostPort, Link, LinkHandle, LinkOptions, Reception, Signing,
 };
 use crate::units::Seconds;
 
@@ -241,7 +241,8 @@ pub struct EndpointConfig {
     pub physics_hz: f64,
     /// Simulated seconds per wall-clock second. Default 1 (real time).
     pub speedup: f64,
-    /// Messages buffered each way between the link and the physics.
+    /// Messages queued for sending on the link; beyond it the oldest is
+    /// dropped (incoming messages wait in the link's own queue of 1024).
     /// Default 1024.
     pub queue_len: usize,
     /// The wall-clock instant simulated time 0 stands for (default: when
@@ -331,8 +332,6 @@ pub struct Endpoint<P> {
 /// still served when the host cannot keep up (simulated time then lags).
 const MAX_STEPS_PER_TICK: usize = 10_000;
 
-type Frame = (MavHeader, MavMessage);
-
 impl<P: Plant> Endpoint<P> {
     /// An endpoint for `core` flying `plant`.
     pub fn new(
@@ -394,9 +393,10 @@ impl<P: Plant> Endpoint<P> {
         } = self;
         drop(control_tx);
         let describe = listen.describe();
-        let (in_tx, mut in_rx) = mpsc::channel::<Frame>(config.queue_len);
-        let (out_tx, out_rx) = mpsc::channel::<Frame>(config.queue_len);
-        let link = tokio::spawn(link_task(listen, signing, config.queue_len, in_tx, out_rx));
+        let (stop_link, link_stopped) = tokio::sync::oneshot::channel::<()>();
+        let (mut link, supervisor) = spawn_link(listen, signing, config.queue_len, async move {
+            let _ = link_stopped.await;
+        });
         tracing::info!(link = %describe, physics_hz = config.physics_hz, speedup = config.speedup,
             "fake autopilot {} running", core.identity());
 
@@ -412,14 +412,12 @@ impl<P: Plant> Endpoint<P> {
         let mut steps: u64 = 0;
         let mut throttle = 0.0;
         let header = core.identity().header();
-        let mut sender = Sender {
-            tx: out_tx,
-            header,
-            dropped: 0,
-            dropping: false,
+        let sender = link.sender();
+        let send = |m: MavMessage| {
+            sender.send(&header, &m);
         };
         for m in core.telemetry(Seconds(sim_t)) {
-            sender.send(m);
+            send(m);
         }
         tokio::pin!(shutdown);
         loop {
@@ -443,7 +441,7 @@ impl<P: Plant> Endpoint<P> {
                         throttle = core.step(Seconds(sim_t), dt, &sensors);
                         plant.observe(Seconds(sim_t), &core, throttle);
                         for m in core.telemetry(Seconds(sim_t)) {
-                            sender.send(m);
+                            send(m);
                         }
                         n += 1;
                     }
@@ -452,9 +450,9 @@ impl<P: Plant> Endpoint<P> {
                         break;
                     }
                 }
-                Some((h, m)) = in_rx.recv() => {
-                    for reply in core.handle(Seconds(sim_t), &h, &m) {
-                        sender.send(reply);
+                Some(r) = link.recv() => {
+                    for reply in core.handle(Seconds(sim_t), &r.header, &r.msg) {
+                        send(reply);
                     }
                 }
                 Some(f) = control_rx.recv() => {
@@ -463,12 +461,12 @@ impl<P: Plant> Endpoint<P> {
                 }
             }
         }
-        // Closing both queues stops the link task, which shuts the link
-        // down (its socket closed) before handing back its drops.
-        let dropped = sender.dropped;
-        drop(sender);
-        drop(in_rx);
-        let dropped = dropped + link.await.unwrap_or(0);
+        // The link is shut down (its socket closed) before this returns.
+        let _ = stop_link.send(());
+        if let Err(e) = supervisor.await {
+            tracing::error!("the fake autopilot's link ended abnormally: {e}");
+        }
+        let dropped = link.status().iter().map(|s| s.dropped).sum();
         tracing::info!(sim_s = sim_t, dropped, "fake autopilot stopped");
         Ok(Finished {
             core,
@@ -480,55 +478,29 @@ impl<P: Plant> Endpoint<P> {
     }
 }
 
-/// The physics side of the outgoing queue.
-struct Sender {
-    tx: mpsc::Sender<Frame>,
-    header: MavHeader,
-    dropped: u64,
-    dropping: bool,
-}
-
-impl Sender {
-    fn send(&mut self, msg: MavMessage) {
-        match self.tx.try_send((self.header, msg)) {
-            Ok(()) => self.dropping = false,
-            Err(_) => {
-                self.dropped += 1;
-                if !self.dropping {
-                    tracing::warn!("outgoing MAVLink queue full or closed: dropping messages");
-                    self.dropping = true;
-                }
-            }
-        }
-    }
-}
-
-/// Owns the connection: runs it on the daemon's own link layer, so the
-/// fake autopilot's UDP, TCP and serial endpoints are opened, re-accepted
-/// and reopened with back-off by the same code as the daemon's, and its
-/// frames cut, checked and signed the same way. Forwards what arrives to
-/// the physics loop and queues what the physics sends (the link drops the
-/// oldest when its queue is full, and counts it). Runs until the physics
-/// side closes its queues, then shuts the link down, so its socket is
-/// closed when this returns; returns how many frames the link dropped.
-async fn link_task(
+/// The fake autopilot's link: one endpoint, the bound socket or the
+/// connection string, on the daemon's own link layer, so its UDP, TCP and
+/// serial endpoints are opened, re-accepted and reopened with back-off by
+/// the same code as the daemon's, and its frames cut, checked and signed
+/// the same way. Sending never blocks the physics: the link's queue of
+/// `queue_len` frames drops its oldest when full, and counts it. A
+/// connection string that does not parse is logged, and the autopilot runs
+/// without a link.
+fn spawn_link(
     listen: Listen,
     signing: Option<Signing>,
     queue_len: usize,
-    inbound: mpsc::Sender<Frame>,
-    mut outbound: mpsc::Receiver<Frame>,
-) -> u64 {
-    let endpoint = match listen.into_endpoint() {
-        Ok(e) => e,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+) -> (LinkHandle, JoinHandle<()>) {
+    let endpoints = match listen.into_endpoint() {
+        Ok(e) => vec![e],
         Err(e) => {
             tracing::error!("fake autopilot endpoint: {e}");
-            discard(&mut outbound).await;
-            return 0;
+            Vec::new()
         }
     };
-    let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
-    let (mut link, supervisor) = Link::spawn_with(
-        vec![endpoint],
+    Link::spawn_with(
+        endpoints,
         LinkOptions {
             signing,
             send_queue: queue_len,
@@ -541,38 +513,8 @@ async fn link_task(
             mavlink1: true,
             udp_peer_from_any_frame: true,
         },
-        async move {
-            let _ = stop_rx.await;
-        },
-    );
-    loop {
-        tokio::select! {
-            got = link.recv() => match got {
-                Some(r) => {
-                    if inbound.send((r.header, r.msg)).await.is_err() {
-                        break;
-                    }
-                }
-                None => break,
-            },
-            out = outbound.recv() => match out {
-                Some((h, m)) => {
-                    link.send(&h, &m);
-                }
-                None => break,
-            },
-        }
-    }
-    let _ = stop_tx.send(());
-    if let Err(e) = supervisor.await {
-        tracing::error!("the fake autopilot's link ended abnormally: {e}");
-    }
-    link.status().iter().map(|s| s.dropped).sum()
-}
-
-/// Drains `rx` until it closes.
-async fn discard(rx: &mut mpsc::Receiver<Frame>) {
-    while rx.recv().await.is_some() {}
+        shutdown,
+    )
 }
 
 #[cfg(test)]
