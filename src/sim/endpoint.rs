@@ -2,34 +2,35 @@
 //!
 //! [`Endpoint`] runs an [`AutopilotCore`] against a world (a [`Plant`]) at
 //! a fixed physics rate on simulated time that follows the wall clock
-//! (optionally sped up), and talks MAVLink 2 over UDP, TCP or anything
-//! rust-mavlink's `connect_async` opens. It serves `socpilot sim
-//! --autopilot-only` for external clients (pymavlink, MAVProxy), the
-//! daemon's `--realtime` SITL, and the integration tests, which bind
-//! `127.0.0.1:0` ([`Listen::Udp`] / [`Listen::Tcp`] from an already bound
-//! socket) and talk to it as a peer. Shutdown is a future, as in
-//! mini-redis, so a test stops it deterministically and gets the core and
-//! the plant back to inspect.
+//! (optionally sped up), and talks MAVLink 2 over UDP, TCP or a serial
+//! port on the daemon's own link layer ([`crate::link::endpoint`]). It
+//! serves `socpilot sim --autopilot-only` for external clients (pymavlink,
+//! MAVProxy), the daemon's `--realtime` SITL, and the integration tests,
+//! which bind `127.0.0.1:0` ([`Listen::Udp`] / [`Listen::Tcp`] from an
+//! already bound socket) and talk to it as a peer. Shutdown is a future, as
+//! in mini-redis, so a test stops it deterministically and gets the core
+//! and the plant back to inspect.
 //!
-//! The network never stalls the physics: a link task owns the connection
-//! (re-accepting TCP clients, reopening outgoing links with back-off) and
-//! exchanges messages with the physics loop through bounded queues; when
-//! the outgoing queue is full, telemetry is dropped and counted.
-//! Malformed frames are logged and skipped.
+//! The network never stalls the physics: the link's tasks own the
+//! connection (re-accepting TCP clients, reopening outgoing links and lost
+//! sockets with back-off) and exchange messages with the physics loop
+//! through bounded queues; when the outgoing queue is full, the oldest
+//! telemetry is dropped and counted. Malformed frames are logged and skipped. Unlike the
+//! daemon's links, MAVLink 1 frames are accepted too, as ArduPilot does.
 
 use std::future::Future;
 use std::net::SocketAddr;
-use std::sync::Arc;
 use std::time::Duration;
 
 use mavlink::dialects::common::MavMessage;
-use mavlink::error::MessageReadError;
-use mavlink::{AsyncConnectable, AsyncMavConnection, MavHeader, TcpConfig, UdpConfig, UdpMode};
 use tokio::sync::{mpsc, watch};
+use tokio::task::JoinHandle;
 use tokio::time::Instant;
 
 use super::autopilot::{AutopilotCore, AutopilotSensors, AutopilotStatus};
-use crate::link::endpoint::{EndpointSpec, Signing};
+use crate::link::endpoint::{
+    BoundSocket, EndpointSpec, HostPort, Link, LinkHandle, LinkOptions, Reception, Signing,
+};
 use crate::units::Seconds;
 
 /// The world the fake autopilot flies: advanced by `dt` seconds with the
@@ -153,10 +154,11 @@ pub enum EndpointError {
 #[derive(Debug)]
 pub enum Listen {
     /// A bound UDP socket, `udpin` semantics: replies go to whoever sent
-    /// the last datagram, and nothing is sent before the first one.
+    /// the latest frame (even one refused), and nothing is sent before the
+    /// first one.
     Udp(std::net::UdpSocket),
-    /// A bound TCP listener: one client at a time; when it leaves, the next
-    /// is accepted.
+    /// A bound TCP listener, `tcpin` semantics: one client at a time; when
+    /// it leaves, the next is accepted, and a newer client replaces it.
     Tcp(std::net::TcpListener),
     /// Any other connection string (`udpout:`, `tcpout:`, `serial:`),
     /// opened by the daemon's own link layer and reopened with back-off
@@ -196,6 +198,30 @@ impl Listen {
         }
     }
 
+    /// The link layer's endpoint for this: the spec, and the socket for a
+    /// bound listener.
+    fn into_endpoint(self) -> Result<(EndpointSpec, Option<BoundSocket>), String> {
+        let host_port = |a: SocketAddr| HostPort {
+            host: a.ip().to_string(),
+            port: a.port(),
+        };
+        let unbound = |e: std::io::Error| format!("a socket without an address: {e}");
+        match self {
+            Self::Udp(s) => {
+                let spec = EndpointSpec::UdpIn(host_port(s.local_addr().map_err(unbound)?));
+                Ok((spec, Some(BoundSocket::Udp(s))))
+            }
+            Self::Tcp(l) => {
+                let spec = EndpointSpec::TcpIn(host_port(l.local_addr().map_err(unbound)?));
+                Ok((spec, Some(BoundSocket::Tcp(l))))
+            }
+            Self::Connect(s) => match s.parse() {
+                Ok(spec) => Ok((spec, None)),
+                Err(e) => Err(format!("{e}")),
+            },
+        }
+    }
+
     /// A connection string for this endpoint, as a client would reach it
     /// (`udpin:127.0.0.1:40123`).
     pub fn describe(&self) -> String {
@@ -215,7 +241,8 @@ pub struct EndpointConfig {
     pub physics_hz: f64,
     /// Simulated seconds per wall-clock second. Default 1 (real time).
     pub speedup: f64,
-    /// Messages buffered each way between the link and the physics.
+    /// Messages queued for sending on the link; beyond it the oldest is
+    /// dropped (incoming messages wait in the link's own queue of 1024).
     /// Default 1024.
     pub queue_len: usize,
     /// The wall-clock instant simulated time 0 stands for (default: when
@@ -284,7 +311,7 @@ pub struct Finished<P> {
     pub plant: P,
     /// Simulated time reached.
     pub sim_time: Seconds,
-    /// Outgoing messages dropped because the link was slow or absent.
+    /// Outgoing messages dropped because the link was slow or lost.
     pub dropped: u64,
     /// Simulated time lost because the host could not keep up.
     pub lag: Seconds,
@@ -304,8 +331,6 @@ pub struct Endpoint<P> {
 /// At most this many physics steps per wake-up, so incoming messages are
 /// still served when the host cannot keep up (simulated time then lags).
 const MAX_STEPS_PER_TICK: usize = 10_000;
-
-type Frame = (MavHeader, MavMessage);
 
 impl<P: Plant> Endpoint<P> {
     /// An endpoint for `core` flying `plant`.
@@ -368,9 +393,10 @@ impl<P: Plant> Endpoint<P> {
         } = self;
         drop(control_tx);
         let describe = listen.describe();
-        let (in_tx, mut in_rx) = mpsc::channel::<Frame>(config.queue_len);
-        let (out_tx, out_rx) = mpsc::channel::<Frame>(config.queue_len);
-        let link = tokio::spawn(link_task(listen, signing, in_tx, out_rx));
+        let (stop_link, link_stopped) = tokio::sync::oneshot::channel::<()>();
+        let (mut link, supervisor) = spawn_link(listen, signing, config.queue_len, async move {
+            let _ = link_stopped.await;
+        });
         tracing::info!(link = %describe, physics_hz = config.physics_hz, speedup = config.speedup,
             "fake autopilot {} running", core.identity());
 
@@ -386,14 +412,12 @@ impl<P: Plant> Endpoint<P> {
         let mut steps: u64 = 0;
         let mut throttle = 0.0;
         let header = core.identity().header();
-        let mut sender = Sender {
-            tx: out_tx,
-            header,
-            dropped: 0,
-            dropping: false,
+        let sender = link.sender();
+        let send = |m: MavMessage| {
+            sender.send(&header, &m);
         };
         for m in core.telemetry(Seconds(sim_t)) {
-            sender.send(m);
+            send(m);
         }
         tokio::pin!(shutdown);
         loop {
@@ -417,7 +441,7 @@ impl<P: Plant> Endpoint<P> {
                         throttle = core.step(Seconds(sim_t), dt, &sensors);
                         plant.observe(Seconds(sim_t), &core, throttle);
                         for m in core.telemetry(Seconds(sim_t)) {
-                            sender.send(m);
+                            send(m);
                         }
                         n += 1;
                     }
@@ -426,9 +450,9 @@ impl<P: Plant> Endpoint<P> {
                         break;
                     }
                 }
-                Some((h, m)) = in_rx.recv() => {
-                    for reply in core.handle(Seconds(sim_t), &h, &m) {
-                        sender.send(reply);
+                Some(r) = link.recv() => {
+                    for reply in core.handle(Seconds(sim_t), &r.header, &r.msg) {
+                        send(reply);
                     }
                 }
                 Some(f) = control_rx.recv() => {
@@ -437,237 +461,60 @@ impl<P: Plant> Endpoint<P> {
                 }
             }
         }
-        link.abort();
-        tracing::info!(
-            sim_s = sim_t,
-            dropped = sender.dropped,
-            "fake autopilot stopped"
-        );
+        // The link is shut down (its socket closed) before this returns.
+        let _ = stop_link.send(());
+        if let Err(e) = supervisor.await {
+            tracing::error!("the fake autopilot's link ended abnormally: {e}");
+        }
+        let dropped = link.status().iter().map(|s| s.dropped).sum();
+        tracing::info!(sim_s = sim_t, dropped, "fake autopilot stopped");
         Ok(Finished {
             core,
             plant,
             sim_time: Seconds(sim_t),
-            dropped: sender.dropped,
+            dropped,
             lag: Seconds(lag),
         })
     }
 }
 
-/// The physics side of the outgoing queue.
-struct Sender {
-    tx: mpsc::Sender<Frame>,
-    header: MavHeader,
-    dropped: u64,
-    dropping: bool,
-}
-
-impl Sender {
-    fn send(&mut self, msg: MavMessage) {
-        match self.tx.try_send((self.header, msg)) {
-            Ok(()) => self.dropping = false,
-            Err(_) => {
-                self.dropped += 1;
-                if !self.dropping {
-                    tracing::warn!("outgoing MAVLink queue full or closed: dropping messages");
-                    self.dropping = true;
-                }
-            }
-        }
-    }
-}
-
-/// Where the link task gets connections from.
-enum Source {
-    Udp(Option<std::net::UdpSocket>),
-    Tcp(tokio::net::TcpListener),
-}
-
-type Connection = mavlink::AsyncConnection<MavMessage>;
-
-impl Source {
-    /// The next connection. `Ok(None)`: there will never be another.
-    async fn open(&mut self) -> std::io::Result<Option<Connection>> {
-        let conn = match self {
-            Self::Udp(socket) => match socket.take() {
-                Some(s) => {
-                    UdpConfig::from_socket(s, UdpMode::Udpin)?
-                        .connect_async::<MavMessage>()
-                        .await?
-                }
-                None => return Ok(None),
-            },
-            Self::Tcp(listener) => {
-                let (stream, peer) = listener.accept().await?;
-                tracing::info!(%peer, "MAVLink TCP client connected");
-                TcpConfig::from_stream(stream.into_std()?)?
-                    .connect_async::<MavMessage>()
-                    .await?
-            }
-        };
-        Ok(Some(conn))
-    }
-
-    fn is_stream(&self) -> bool {
-        !matches!(self, Self::Udp(_))
-    }
-}
-
-/// Why one connection ended.
-enum Ended {
-    /// The physics side is gone: stop.
-    Closed,
-    Lost(String),
-}
-
-/// Owns the connection: opens it (again), forwards what arrives to the
-/// physics loop and sends what it produces. Runs until aborted or until
-/// the physics side closes its queues.
-async fn link_task(
+/// The fake autopilot's link: one endpoint, the bound socket or the
+/// connection string, on the daemon's own link layer, so its UDP, TCP and
+/// serial endpoints are opened, re-accepted and reopened with back-off by
+/// the same code as the daemon's, and its frames cut, checked and signed
+/// the same way. Sending never blocks the physics: the link's queue of
+/// `queue_len` frames drops its oldest when full, and counts it. A
+/// connection string that does not parse is logged, and the autopilot runs
+/// without a link.
+fn spawn_link(
     listen: Listen,
     signing: Option<Signing>,
-    inbound: mpsc::Sender<Frame>,
-    mut outbound: mpsc::Receiver<Frame>,
-) {
-    let mut source = match listen {
-        Listen::Udp(s) => Source::Udp(Some(s)),
-        Listen::Tcp(l) => {
-            let converted = l
-                .set_nonblocking(true)
-                .and_then(|()| tokio::net::TcpListener::from_std(l));
-            match converted {
-                Ok(l) => Source::Tcp(l),
-                Err(e) => {
-                    tracing::error!("cannot listen for MAVLink TCP clients: {e}");
-                    return;
-                }
-            }
-        }
-        Listen::Connect(s) => return relay_via_link(s, signing, inbound, outbound).await,
-    };
-    let mut backoff = Duration::from_millis(250);
-    loop {
-        // While there is no connection, what the physics sends is dropped.
-        let opened = tokio::select! {
-            r = source.open() => r,
-            () = discard(&mut outbound) => return,
-        };
-        let mut conn = match opened {
-            Ok(Some(c)) => c,
-            Ok(None) => {
-                tracing::error!("MAVLink link closed and cannot be reopened");
-                discard(&mut outbound).await;
-                return;
-            }
-            Err(e) => {
-                tracing::warn!("cannot open the MAVLink link: {e}; retrying in {backoff:?}");
-                tokio::select! {
-                    () = tokio::time::sleep(backoff) => {}
-                    () = discard(&mut outbound) => return,
-                }
-                backoff = (backoff * 2).min(Duration::from_secs(5));
-                continue;
-            }
-        };
-        backoff = Duration::from_millis(250);
-        // Like ArduPilot, accept MAVLink 1 frames too (MAVProxy starts with
-        // them); send MAVLink 2.
-        conn.set_allow_recv_any_version(true);
-        if let Some(s) = &signing {
-            conn.setup_signing(Some(s.config()));
-        }
-        let conn = Arc::new(conn);
-        let stream = source.is_stream();
-        let reader = async {
-            loop {
-                match conn.recv().await {
-                    Ok(frame) => {
-                        if inbound.send(frame).await.is_err() {
-                            return Ended::Closed;
-                        }
-                    }
-                    Err(MessageReadError::Parse(e)) => {
-                        tracing::debug!("skipping a malformed MAVLink frame: {e}");
-                    }
-                    Err(MessageReadError::Io(e)) => return Ended::Lost(e.to_string()),
-                }
-            }
-        };
-        let writer = async {
-            while let Some((h, m)) = outbound.recv().await {
-                if let Err(e) = conn.send(&h, &m).await {
-                    if stream {
-                        return Ended::Lost(e.to_string());
-                    }
-                    tracing::debug!("MAVLink send failed: {e}");
-                }
-            }
-            Ended::Closed
-        };
-        let ended = tokio::select! {
-            e = reader => e,
-            e = writer => e,
-        };
-        match ended {
-            Ended::Closed => return,
-            Ended::Lost(why) => tracing::info!("MAVLink link lost ({why}); reopening"),
-        }
-    }
-}
-
-/// The outgoing endpoints (`udpout:`, `tcpout:`, `serial:`) run on the
-/// daemon's own link layer: it reopens a lost serial device or TCP peer
-/// with back-off instead of spinning on EIO as rust-mavlink's connection
-/// does. Its frames are MAVLink 2, as the daemon's are.
-async fn relay_via_link(
-    spec: String,
-    signing: Option<Signing>,
-    inbound: mpsc::Sender<Frame>,
-    mut outbound: mpsc::Receiver<Frame>,
-) {
-    let spec: crate::link::endpoint::EndpointSpec = match spec.parse() {
-        Ok(s) => s,
+    queue_len: usize,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+) -> (LinkHandle, JoinHandle<()>) {
+    let endpoints = match listen.into_endpoint() {
+        Ok(e) => vec![e],
         Err(e) => {
-            tracing::error!("fake autopilot endpoint {spec:?}: {e}");
-            discard(&mut outbound).await;
-            return;
+            tracing::error!("fake autopilot endpoint: {e}");
+            Vec::new()
         }
     };
-    let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
-    let (mut link, supervisor) = crate::link::endpoint::Link::spawn(
-        vec![spec],
-        crate::link::endpoint::LinkOptions {
+    Link::spawn_with(
+        endpoints,
+        LinkOptions {
             signing,
-            ..Default::default()
+            send_queue: queue_len,
+            ..LinkOptions::default()
         },
-        async move {
-            let _ = stop_rx.await;
+        // Like ArduPilot, accept MAVLink 1 frames too (MAVProxy starts with
+        // them), send MAVLink 2, and on udpin reply to whoever sent the
+        // latest frame, heard or not.
+        Reception {
+            mavlink1: true,
+            udp_peer_from_any_frame: true,
         },
-    );
-    loop {
-        tokio::select! {
-            got = link.recv() => match got {
-                Some(r) => {
-                    if inbound.send((r.header, r.msg)).await.is_err() {
-                        break;
-                    }
-                }
-                None => break,
-            },
-            out = outbound.recv() => match out {
-                Some((h, m)) => {
-                    link.send(&h, &m);
-                }
-                None => break,
-            },
-        }
-    }
-    let _ = stop_tx.send(());
-    let _ = supervisor.await;
-}
-
-/// Drains `rx` until it closes.
-async fn discard(rx: &mut mpsc::Receiver<Frame>) {
-    while rx.recv().await.is_some() {}
+        shutdown,
+    )
 }
 
 #[cfg(test)]
