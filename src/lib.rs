@@ -6,26 +6,28 @@
 //! same on an empty one.
 //!
 //! # Layout
-//! - [`units`], [`sample`], [`validate`]: small shared types.
-//! - [`hw`]: the AD7997 driver (embedded-hal 1.0), the analog front-end
-//!   (codes to volts and amps, plausibility), the sampler thread with its
-//!   retry / stale / recovery policy, and the Linux I2C bus.
-//! - [`battery`]: pure science — tables, pack profiles, the Chen–Rincón-Mora
-//!   pack model and the SOC estimator.
-//! - [`control`]: pure control — kb compensator, eq. 15 altitude PID, thrust
-//!   output modes.
-//! - [`link`]: MAVLink ids, message builders and the autopilot tracker
-//!   (sans-IO), and the self-reopening endpoints the daemon talks through.
-//! - [`pipeline`]: the one sans-IO step Sample → Estimate → kb → Command that
-//!   the daemon and the simulator both drive.
-//! - [`sim`]: the simulated world — sensor errors and a simulated AD7997 on
-//!   a simulated pack, with injectable bus faults.
-//! - [`config`]: the TOML configuration and its validation.
-//! - [`hw`]: the AD7997 driver, the analog front-end and the sampler.
-//! - [`link`]: MAVLink ids, message builders and the autopilot tracker.
-//! - [`sim`]: the simulated world, the fake autopilot and the lockstep
-//!   scenarios; [`bench`](mod@bench): the accuracy benchmark; [`cli`]: the commands.
-//! - [`cli`]: the subcommands, among them `probe` for hardware bring-up.
+//! Layers, from the bottom up; each module uses only those in the layers
+//! below it (`tests/it/layering.rs` checks it):
+//! 1. [`units`], [`sample`], [`validate`]: small shared types, value
+//!    checks and the path-aware TOML parser.
+//! 2. [`battery`] (pure science: tables, pack profiles, the
+//!    Chen–Rincón-Mora pack model, the SOC estimator and its saved state),
+//!    [`control`] (pure control: kb compensator, eq. 15 altitude PID,
+//!    thrust output modes), [`hw`] (the AD7997 driver on embedded-hal 1.0,
+//!    the analog front-end, the sampler thread with its retry / stale /
+//!    recovery policy, the Linux I2C bus), [`plot`] (shared drawing).
+//! 3. [`link`]: MAVLink ids, message builders, telemetry, the autopilot
+//!    tracker (sans-IO), signing, and the self-reopening endpoints.
+//! 4. [`config`]: the TOML configuration and its validation.
+//! 5. [`pipeline`] (the sans-IO step Sample → Estimate → kb → Command) and
+//!    [`controller`] (the controller core around it: tracker, engagement
+//!    policy, commands, autopilot set-up; sans-IO, time as an argument).
+//! 6. [`daemon`] (`socpilot run`: the event loop, sockets, sampler,
+//!    persistence around the controller core), then [`sim`] (the simulated
+//!    world, the fake autopilot, the lockstep and real-time scenarios, which
+//!    drive the same core and daemon), [`bench`](mod@bench) (accuracy,
+//!    latency), [`calibrate`] and [`monitor`].
+//! 7. [`cli`]: the subcommands and the one map from errors to exit codes.
 
 pub mod battery;
 pub mod bench;

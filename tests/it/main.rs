@@ -20,6 +20,7 @@ mod daemon;
 mod daemon_kill;
 mod faults_link;
 mod faults_process;
+mod layering;
 mod link;
 mod link_peer;
 mod lockstep_daemon;
