@@ -289,6 +289,8 @@ fn daemon_frames() -> Vec<(&'static str, Vec<u8>)> {
     s.config.safety.stale_after_ms = 4000;
     let runtime = Runtime {
         clock: Some(MonotonicClock::scaled(Instant::now(), SPEEDUP)),
+        // The simulator's bench-top pack, as `socpilot run` hands it.
+        samples: Some(socpilot::sim::bench_top::sampling()),
         ephemeral: true,
         ..Runtime::default()
     };
