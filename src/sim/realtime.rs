@@ -275,6 +275,7 @@ struct GcsCounts {
 /// scenario's altitude targets as MAV_CMD_DO_CHANGE_ALTITUDE.
 async fn ground_station(
     socket: UdpSocket,
+    vehicle: SystemId,
     mut setpoints: mpsc::UnboundedReceiver<f64>,
     events: Option<(MonotonicClock, mpsc::UnboundedSender<(f64, GcsEvent)>)>,
     mut stop: oneshot::Receiver<()>,
@@ -328,7 +329,7 @@ async fn ground_station(
         if let Some(to) = peer {
             for sp in pending.drain(..) {
                 let msg = command_long(
-                    Identity::new(SystemId(1), ComponentId::ONBOARD_COMPUTER),
+                    Identity::new(vehicle, ComponentId::ONBOARD_COMPUTER),
                     MavCmd::MAV_CMD_DO_CHANGE_ALTITUDE,
                     [
                         sp as f32,
@@ -414,6 +415,8 @@ async fn run_async(
     c.mavlink.endpoints = vec![format!("udpout:{ap_addr}"), format!("udpout:{gcs_addr}")];
     c.mavlink.command_systems = vec![GCS.system.get()];
 
+    let vehicle = c.mavlink.system_id;
+
     let (obs_tx, obs_rx) = mpsc::unbounded_channel();
     let (sp_tx, sp_rx) = mpsc::unbounded_channel();
     let (gcs_tx, gcs_rx) = mpsc::unbounded_channel();
@@ -468,6 +471,7 @@ async fn run_async(
     let (stop_gcs, gcs_stop) = oneshot::channel::<()>();
     let gcs = tokio::spawn(ground_station(
         gcs_socket,
+        SystemId(vehicle),
         sp_rx,
         with_campaign.then(|| (MonotonicClock::scaled(origin, speedup), gcs_tx)),
         gcs_stop,
