@@ -14,6 +14,8 @@ use std::sync::LazyLock;
 
 use libfuzzer_sys::fuzz_target;
 
+// Shared with the property tests, which also use its encoder.
+#[allow(dead_code)]
 #[path = "../harness.rs"]
 mod harness;
 use harness::Harness;
