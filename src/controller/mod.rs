@@ -210,11 +210,6 @@ impl Controller {
         self.policy.allows(system)
     }
 
-    /// What socpilot knows of the autopilot.
-    pub fn tracker(&self) -> &AutopilotTracker {
-        &self.tracker
-    }
-
     /// Sets the altitude to hold in set-point mode, as MAV_CMD_DO_CHANGE_ALTITUDE
     /// does (unchecked: the caller is trusted); forgotten on disarm.
     pub fn set_altitude_target(&mut self, altitude_m: f64) {
