@@ -16,15 +16,33 @@
 
 use serde::{Deserialize, Serialize};
 
+use super::cascade::{CascadeConfig, CascadeController};
 use super::compensator::KbApplication;
 use super::limit::{bound, elapsed};
 use crate::validate::{FieldError, check_interval, check_positive, check_range};
 
-/// `[altitude]`: gains and limits of the eq. 15 loop. All outputs are thrust
-/// fractions (0 = motors idle, 1 = full throttle).
+/// `altitude.law`: which loop set-point mode flies.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AltitudeLaw {
+    /// The cascaded loop ([`super::cascade`]): a shaped path, position and
+    /// climb-rate loops, thrust through kb. The default: it flies steps as
+    /// an autopilot's own loop does and keeps them alike over a discharge.
+    #[default]
+    Cascade,
+    /// The paper's eq. 15: one PID on the altitude error plus a constant
+    /// feed-forward, its output scaled by kb.
+    Eq15,
+}
+
+/// `[altitude]`: which loop, its gains and limits. All outputs are thrust
+/// fractions (0 = motors idle, 1 = full throttle). `kp`…`integral_limit`
+/// are eq. 15's; `[altitude.cascade]` the cascaded loop's.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct AltitudeConfig {
+    /// The loop: `cascade` (default) or `eq15`.
+    pub law: AltitudeLaw,
     /// Proportional gain, thrust fraction per metre of error. Default `0.5` (tuned in the simulator's hover flight: gusts of 1 m/s RMS held within 0.35 m).
     pub kp: f64,
     /// Integral gain, thrust fraction per metre·second. Default `0.1`.
@@ -44,6 +62,8 @@ pub struct AltitudeConfig {
     pub output_min: f64,
     /// Highest output. Default `1.0`.
     pub output_max: f64,
+    /// The cascaded loop's gains and path limits.
+    pub cascade: CascadeConfig,
 }
 
 impl Default for AltitudeConfig {
@@ -57,6 +77,8 @@ impl Default for AltitudeConfig {
             derivative_filter_hz: 5.0,
             output_min: 0.0,
             output_max: 1.0,
+            law: AltitudeLaw::default(),
+            cascade: CascadeConfig::default(),
         }
     }
 }
@@ -76,7 +98,64 @@ impl AltitudeConfig {
             0.0,
             1.0,
         )?;
-        Ok(())
+        self.cascade.validate().map_err(|e| e.within("cascade"))
+    }
+}
+
+/// The loop `altitude.law` selects, behind one interface.
+#[derive(Debug, Clone, PartialEq)]
+pub enum AltitudeLoop {
+    Eq15(AltitudeController),
+    Cascade(CascadeController),
+}
+
+impl AltitudeLoop {
+    pub fn new(config: &AltitudeConfig, apply: KbApplication) -> Self {
+        match config.law {
+            AltitudeLaw::Eq15 => Self::Eq15(AltitudeController::new(config, apply)),
+            AltitudeLaw::Cascade => Self::Cascade(CascadeController::new(
+                &config.cascade,
+                apply,
+                config.output_min,
+                config.output_max,
+                config.derivative_filter_hz,
+            )),
+        }
+    }
+
+    /// Advances the loop; see [`AltitudeController::update_with_climb`]
+    /// and [`CascadeController::update`].
+    /// `setpoint_age_s`: how long ago the set-point was given, if known.
+    pub fn update(
+        &mut self,
+        setpoint_m: f64,
+        setpoint_age_s: Option<f64>,
+        altitude_m: f64,
+        climb_mps: Option<f64>,
+        dt_s: f64,
+        kb: f64,
+    ) -> f64 {
+        match self {
+            Self::Eq15(c) => c.update_with_climb(setpoint_m, altitude_m, climb_mps, dt_s, kb),
+            Self::Cascade(c) => {
+                c.update_since(setpoint_m, setpoint_age_s, altitude_m, climb_mps, dt_s, kb)
+            }
+        }
+    }
+
+    /// Bumpless engagement from the thrust the autopilot flies with.
+    pub fn reset(&mut self, initial_output: f64) {
+        match self {
+            Self::Eq15(c) => c.reset(initial_output),
+            Self::Cascade(c) => c.reset(initial_output),
+        }
+    }
+
+    pub fn output(&self) -> f64 {
+        match self {
+            Self::Eq15(c) => c.output(),
+            Self::Cascade(c) => c.output(),
+        }
     }
 }
 

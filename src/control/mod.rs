@@ -10,7 +10,7 @@
 //! The data path the pipeline drives each tick:
 //!
 //! ```text
-//! kb_raw(SOC) ─▶ KbCompensator ─▶ kb ─┬─▶ AltitudeController (setpoint mode) ─▶ u ─┐
+//! kb_raw(SOC) ─▶ KbCompensator ─▶ kb ─┬─▶ AltitudeLoop (setpoint mode)    ─▶ u ─┐
 //!                                     └──────────────── (feedforward, rc) ─────────┴▶ ThrustOutput ─▶ Command
 //! ```
 //!
@@ -20,11 +20,14 @@
 //! means "no time passed", and no input makes any of them panic.
 
 pub mod altitude;
+pub mod cascade;
 pub mod compensator;
 mod limit;
 pub mod output;
+pub mod shaping;
 
-pub use altitude::{AltitudeConfig, AltitudeController};
+pub use altitude::{AltitudeConfig, AltitudeController, AltitudeLaw, AltitudeLoop};
+pub use cascade::{CascadeConfig, CascadeController};
 pub use compensator::{CompensationConfig, KbApplication, KbCompensator};
 pub use output::{
     Command, FeedforwardConfig, OutputRequest, PwmMap, RcConfig, ThrustConfig, ThrustMode,

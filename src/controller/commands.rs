@@ -48,7 +48,7 @@ impl Controller {
                 }
                 _ => MavResult::MAV_RESULT_UNSUPPORTED,
             },
-            MavCmd::MAV_CMD_DO_CHANGE_ALTITUDE => self.on_change_altitude(c.param1, c.param2),
+            MavCmd::MAV_CMD_DO_CHANGE_ALTITUDE => self.on_change_altitude(now, c.param1, c.param2),
             _ => MavResult::MAV_RESULT_UNSUPPORTED,
         };
         out.push(Action::Observe(Observation::Command {
@@ -73,7 +73,7 @@ impl Controller {
     /// A ground station's altitude target for set-point mode: relative to
     /// home (the frame of GLOBAL_POSITION_INT's relative_alt, which the
     /// altitude loop flies on), finite and in a sane range.
-    fn on_change_altitude(&mut self, altitude_m: f32, frame: f32) -> MavResult {
+    fn on_change_altitude(&mut self, now: Seconds, altitude_m: f32, frame: f32) -> MavResult {
         if self.settings.config.thrust.mode != ThrustMode::Setpoint {
             return MavResult::MAV_RESULT_UNSUPPORTED;
         }
@@ -86,7 +86,7 @@ impl Controller {
             return MavResult::MAV_RESULT_DENIED;
         }
         tracing::info!(altitude_m, "altitude target");
-        self.altitude_target_m = Some(altitude);
+        self.altitude_target_m = Some((altitude, now));
         MavResult::MAV_RESULT_ACCEPTED
     }
 }

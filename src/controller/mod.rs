@@ -160,10 +160,12 @@ pub struct Controller {
     hover_param_original: Option<f32>,
     double_compensation: Option<String>,
     setpoint_m: Option<f64>,
+    /// When `setpoint_m` was given (None: the altitude held at engagement).
+    setpoint_at: Option<Seconds>,
     /// The altitude a ground station (or the simulator's script) asked
     /// for; forgotten on disarm, so no target from an earlier flight is
     /// flown.
-    altitude_target_m: Option<f64>,
+    altitude_target_m: Option<(f64, Seconds)>,
     /// The caller's own gate (the simulator's pilot lets socpilot engage
     /// only once its scripted take-off is over).
     engagement_allowed: bool,
@@ -231,6 +233,7 @@ impl Controller {
             hover_param_original: None,
             double_compensation: None,
             setpoint_m: None,
+            setpoint_at: None,
             altitude_target_m: None,
             engagement_allowed: true,
             last_good_sample: None,
@@ -292,10 +295,11 @@ impl Controller {
         self.policy.allows(system)
     }
 
-    /// Sets the altitude to hold in set-point mode, as MAV_CMD_DO_CHANGE_ALTITUDE
-    /// does (unchecked: the caller is trusted); forgotten on disarm.
-    pub fn set_altitude_target(&mut self, altitude_m: f64) {
-        self.altitude_target_m = Some(altitude_m);
+    /// Sets the altitude to hold in set-point mode from `at` on, as
+    /// MAV_CMD_DO_CHANGE_ALTITUDE does (unchecked: the caller is trusted);
+    /// forgotten on disarm.
+    pub fn set_altitude_target(&mut self, altitude_m: f64, at: Seconds) {
+        self.altitude_target_m = Some((altitude_m, at));
     }
 
     /// The caller's own gate on engaging, on top of every safety rule
@@ -540,14 +544,16 @@ impl Controller {
             self.said_release_limit = false;
         }
         if mode == ThrustMode::Setpoint {
-            if let Some(target) = self.altitude_target_m {
-                // A ground station's target: the integrator is
-                // back-computed at engagement, so the command does not
-                // jump even when the vehicle is not there yet.
+            if let Some((target, at)) = self.altitude_target_m {
+                // A ground station's target: the loop starts from the
+                // vehicle at engagement, so the command does not jump even
+                // when the vehicle is not there yet.
                 self.setpoint_m = Some(target);
+                self.setpoint_at = Some(at);
             } else if !matches!(self.pipeline.engagement(), Engagement::Engaged) {
                 // No target given: hold the altitude of the moment.
                 self.setpoint_m = altitude.map(|a| a.altitude_m);
+                self.setpoint_at = None;
             }
         }
         let inputs = TickInputs {
@@ -556,7 +562,12 @@ impl Controller {
             altitude: match (altitude, self.setpoint_m) {
                 (Some(a), Some(sp)) => Some(AltitudeInput {
                     setpoint_m: sp,
-                    altitude_m: a.altitude_m,
+                    setpoint_at: self.setpoint_at,
+                    // Carried forward to now at its climb rate: the loop
+                    // then does not depend on how old the last message is.
+                    altitude_m: a.altitude_m
+                        + a.climb_mps
+                            .map_or(0.0, |c| c * (now.0 - a.at.0).clamp(0.0, 0.1)),
                     climb_mps: a.climb_mps,
                 }),
                 _ => None,

@@ -12,8 +12,7 @@ use crate::battery::table::Table;
 use crate::config::Settings;
 use crate::control::output::EngageError;
 use crate::control::{
-    AltitudeController, Command, KbCompensator, OutputRequest, ThrustConfig, ThrustMode,
-    ThrustOutput,
+    AltitudeLoop, Command, KbCompensator, OutputRequest, ThrustConfig, ThrustMode, ThrustOutput,
 };
 use crate::sample::Sample;
 use crate::units::Seconds;
@@ -27,6 +26,9 @@ mod reengage;
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct AltitudeInput {
     pub setpoint_m: f64,
+    /// When the set-point was given, if known: a loop that shapes a path
+    /// starts it then, not at the next tick.
+    pub setpoint_at: Option<Seconds>,
     pub altitude_m: f64,
     /// The autopilot's climb-rate estimate, when its telemetry carries one.
     pub climb_mps: Option<f64>,
@@ -157,7 +159,7 @@ pub struct Pipeline {
     estimator: Estimator,
     kb_table: Table,
     compensator: KbCompensator,
-    altitude: AltitudeController,
+    altitude: AltitudeLoop,
     output: ThrustOutput,
     mode: ThrustMode,
     thrust: ThrustConfig,
@@ -181,7 +183,7 @@ impl Pipeline {
             },
             kb_table: settings.profile.kb.clone(),
             compensator: KbCompensator::new(&c.compensation),
-            altitude: AltitudeController::new(&c.altitude, c.compensation.apply_to),
+            altitude: AltitudeLoop::new(&c.altitude, c.compensation.apply_to),
             output: ThrustOutput::new(&c.thrust),
             mode: c.thrust.mode,
             thrust: c.thrust.clone(),
@@ -287,8 +289,10 @@ impl Pipeline {
                     let request = match self.mode {
                         ThrustMode::Setpoint => {
                             let alt = inputs.altitude.expect("checked by hold_reason");
-                            OutputRequest::thrust(self.altitude.update_with_climb(
+                            let age = alt.setpoint_at.map(|at| now.0 - at.0);
+                            OutputRequest::thrust(self.altitude.update(
                                 alt.setpoint_m,
+                                age,
                                 alt.altitude_m,
                                 alt.climb_mps,
                                 dt,
@@ -417,6 +421,7 @@ mod tests {
             preconditions: Preconditions::ALL,
             altitude: Some(AltitudeInput {
                 setpoint_m: 10.0,
+                setpoint_at: None,
                 altitude_m: 10.0,
                 climb_mps: None,
             }),

@@ -471,8 +471,12 @@ pub enum ControllerInput {
         header: MavHeader,
         msg: Box<MavMessage>,
     },
-    /// An altitude target from the scenario (as a ground station's).
-    AltitudeTarget(f64),
+    /// An altitude target from the scenario (as a ground station's), and
+    /// when it was given.
+    AltitudeTarget {
+        altitude_m: f64,
+        at: Seconds,
+    },
     /// A control tick, with the scenario's own gate on engaging.
     Tick {
         now: Seconds,
@@ -911,8 +915,11 @@ impl<'a> Runner<'a> {
         // The scenario's altitude targets reach socpilot as a ground
         // station's would.
         if let Some(target) = self.script.events(self.t, &state, &mut self.autopilot) {
-            self.record(|| ControllerInput::AltitudeTarget(target));
-            self.controller.set_altitude_target(target);
+            self.record(|| ControllerInput::AltitudeTarget {
+                altitude_m: target,
+                at: now,
+            });
+            self.controller.set_altitude_target(target, now);
         }
 
         // The autopilot flies.

@@ -25,7 +25,9 @@ fn daemon_sends(rec: &Recording) -> Vec<Sent> {
         match input {
             ControllerInput::Sample(s) => daemon.sample(s),
             ControllerInput::Message { now, header, msg } => daemon.message(*now, header, msg),
-            ControllerInput::AltitudeTarget(m) => daemon.controller_mut().set_altitude_target(*m),
+            ControllerInput::AltitudeTarget { altitude_m, at } => daemon
+                .controller_mut()
+                .set_altitude_target(*altitude_m, *at),
             ControllerInput::BatteryStatus(now) => daemon.battery_status(*now),
             ControllerInput::Tick {
                 now,

@@ -41,7 +41,7 @@ fn arrivals(rec: &Recording) -> Vec<(f64, Sample)> {
                 now = now.max(t.0);
             }
             ControllerInput::Sample(s) => out.push((now, *s)),
-            ControllerInput::AltitudeTarget(_) | ControllerInput::BatteryStatus(_) => {}
+            ControllerInput::AltitudeTarget { .. } | ControllerInput::BatteryStatus(_) => {}
         }
     }
     out

@@ -43,7 +43,7 @@
 //! One file per job: `params` the parameter table and protocol, `modes`
 //! arming and flight modes, `commands` the MAVLink it accepts, `flight`
 //! who flies and the classic loop, `poscontrol` ArduCopter's vertical
-//! position controller (with `shaping` its input shaping and `pid` its
+//! position controller (with `crate::control::shaping` its input shaping and `pid` its
 //! controller objects), `motors` the motor output stage and hover
 //! learning, `battery` its power-module battery and the PX4-style scale,
 //! `power_module` the readings its telemetry carries (ArduPilot's monitor),
@@ -58,7 +58,6 @@ mod params;
 mod pid;
 mod poscontrol;
 mod power_module;
-mod shaping;
 mod telemetry;
 #[cfg(test)]
 mod test_rig;

@@ -9,8 +9,8 @@
 //! (or a guided set-point, or the pilot) asks for; the output is the 0–1
 //! fraction of the ESC's PWM range.
 
-use super::shaping::lowpass_alpha;
 use super::{AutopilotParams, AutopilotSensors};
+use crate::control::shaping::lowpass_alpha;
 
 /// Cut-off of the filtered resting voltage that scales the thrust, Hz
 /// (AP_MOTORS_BATT_VOLT_FILT_HZ).

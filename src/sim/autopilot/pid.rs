@@ -5,7 +5,7 @@
 //! and derivative filters). Each keeps the C++ anti-windup: with `limit`
 //! set, the integrator may only shrink.
 
-use super::shaping::{inv_sqrt_controller, lowpass_alpha, sqrt_controller};
+use crate::control::shaping::{inv_sqrt_controller, lowpass_alpha, sqrt_controller};
 
 /// `AC_P_1D`: P on the position error through [`sqrt_controller`], the
 /// error bounded so the correction stays within the speed limits.

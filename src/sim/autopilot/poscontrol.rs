@@ -13,7 +13,7 @@
 
 use super::AutopilotParams;
 use super::pid::{P1d, Pid, PidGains};
-use super::shaping::{shape_pos_vel_accel, shape_vel_accel, update_pos_vel_accel};
+use crate::control::shaping::{shape_pos_vel_accel, shape_vel_accel, update_pos_vel_accel};
 
 /// POSCONTROL_OVERSPEED_GAIN_Z: how hard a path faster than the (new)
 /// speed limit is brought back.

@@ -2,6 +2,8 @@
 //! (libraries/AP_Math/control.cpp), one axis, in SI units: the jerk- and
 //! acceleration-limited path the position controller is asked to follow,
 //! so that an altitude step becomes a trajectory the vehicle can fly.
+//! socpilot's cascaded altitude loop flies its set-point steps on it, and
+//! the simulator's ArduCopter flies its own.
 //!
 //! Written from the C++ as ArduCopter 4.7 has it (`sqrt_controller`,
 //! `inv_sqrt_controller`, `shape_accel`, `shape_vel_accel`,
@@ -14,7 +16,7 @@
 /// ArduPilot's `calc_lowpass_alpha_dt` (AP_Math/AP_Math.cpp): the weight of
 /// a new sample in a first-order low-pass at `cutoff_hz` sampled every
 /// `dt` s; 1 (no filtering) for a zero cut-off.
-pub(super) fn lowpass_alpha(dt: f64, cutoff_hz: f64) -> f64 {
+pub fn lowpass_alpha(dt: f64, cutoff_hz: f64) -> f64 {
     if !(dt.is_finite() && cutoff_hz.is_finite()) || dt < 0.0 || cutoff_hz < 0.0 {
         return 1.0;
     }
@@ -32,7 +34,7 @@ pub(super) fn lowpass_alpha(dt: f64, cutoff_hz: f64) -> f64 {
 /// sqrt(2·a·Δ) beyond `second_ord_lim / p²`, so the rate it asks for can be
 /// stopped within the second-order limit; clamped so the last step does not
 /// overshoot the error.
-pub(super) fn sqrt_controller(error: f64, p: f64, second_ord_lim: f64, dt: f64) -> f64 {
+pub fn sqrt_controller(error: f64, p: f64, second_ord_lim: f64, dt: f64) -> f64 {
     let correction_rate = if second_ord_lim <= 0.0 {
         error * p
     } else if p == 0.0 {
@@ -66,7 +68,7 @@ pub(super) fn sqrt_controller(error: f64, p: f64, second_ord_lim: f64, dt: f64) 
 
 /// `inv_sqrt_controller`: the error at which [`sqrt_controller`] asks for
 /// `output` (used to turn speed limits into position-error limits).
-pub(super) fn inv_sqrt_controller(output: f64, p: f64, d_max: f64) -> f64 {
+pub fn inv_sqrt_controller(output: f64, p: f64, d_max: f64) -> f64 {
     if d_max > 0.0 && p == 0.0 {
         return output * output / (2.0 * d_max);
     }
@@ -91,7 +93,7 @@ pub(super) fn inv_sqrt_controller(output: f64, p: f64, d_max: f64) -> f64 {
 
 /// `shape_accel`: moves `accel` towards `accel_desired` by at most
 /// `jerk_max · dt`.
-pub(super) fn shape_accel(accel_desired: f64, accel: &mut f64, jerk_max: f64, dt: f64) {
+pub fn shape_accel(accel_desired: f64, accel: &mut f64, jerk_max: f64, dt: f64) {
     if jerk_max <= 0.0 || dt <= 0.0 {
         return;
     }
@@ -102,7 +104,7 @@ pub(super) fn shape_accel(accel_desired: f64, accel: &mut f64, jerk_max: f64, dt
 /// `shape_vel_accel`: the jerk-limited acceleration that takes `vel` to
 /// `vel_desired` (with `accel_desired` fed forward).
 #[allow(clippy::too_many_arguments)] // the C++ signature, kept to read side by side
-pub(super) fn shape_vel_accel(
+pub fn shape_vel_accel(
     vel_desired: f64,
     accel_desired: f64,
     vel: f64,
@@ -137,7 +139,7 @@ pub(super) fn shape_vel_accel(
 /// position error, braking at half the acceleration limit, then
 /// [`shape_vel_accel`] to that velocity.
 #[allow(clippy::too_many_arguments)] // the C++ signature, kept to read side by side
-pub(super) fn shape_pos_vel_accel(
+pub fn shape_pos_vel_accel(
     pos_desired: f64,
     vel_desired: f64,
     accel_desired: f64,
@@ -185,7 +187,7 @@ pub(super) fn shape_pos_vel_accel(
 
 /// `update_vel_accel`: integrates the velocity by `accel·dt`, except in the
 /// direction of an active `limit` when that would grow the error.
-pub(super) fn update_vel_accel(vel: &mut f64, accel: f64, dt: f64, limit: f64, vel_error: f64) {
+pub fn update_vel_accel(vel: &mut f64, accel: f64, dt: f64, limit: f64, vel_error: f64) {
     let mut delta_vel = accel * dt;
     if delta_vel * limit > 0.0 && vel_error * limit > 0.0 {
         if *vel * limit < 0.0 {
@@ -199,7 +201,7 @@ pub(super) fn update_vel_accel(vel: &mut f64, accel: f64, dt: f64, limit: f64, v
 
 /// `update_pos_vel_accel`: integrates position and velocity, with the same
 /// limit handling.
-pub(super) fn update_pos_vel_accel(
+pub fn update_pos_vel_accel(
     pos: &mut f64,
     vel: &mut f64,
     accel: f64,
