@@ -31,6 +31,23 @@ Parameters (table key 87, prefix SOCP_):
                        socpilot's SOC, BATTn_CAPACITY * (100 - SOC) / 100,
                        so ArduPilot's mAh failsafes act on SOC; 1 = socpilot's
                        counted mAh since it started
+  SOCP_HOVER    1      1 applies socpilot's hover feed-forward (thrust.mode =
+                       "feedforward"); 0 ignores it
+
+Hover feed-forward: socpilot sends NAMED_VALUE_FLOAT "SOCP_HOVER" with the
+MOT_THST_HOVER to fly with (0: give the vehicle its own back). The script
+sets it with param:set, which changes the value in RAM and never saves it:
+a PARAM_SET from socpilot would be saved to storage every time, thousands
+of writes a day on flash or FRAM that wears. The value is bounded to 0.8 to
+1.5 times the vehicle's own (and ArduPilot's 0.125 to 0.6875), applied only
+while armed and MOT_HOVER_LEARN = 0 (the learner saves on disarm), and the
+vehicle's own value is put back on every way out: socpilot's 0, SOCP_TIMEOUT
+without a message (socpilot stopped or the link lost), a disarm, SOCP_HOVER
+= 0, a script error; after a reboot the saved value is the vehicle's own,
+as nothing else was saved. Someone else writing MOT_THST_HOVER meanwhile
+(a ground station) makes that the vehicle's own. Once a second the script
+reports the value flying as NAMED_VALUE_FLOAT "SOCP_HOVA": socpilot takes
+it as the value to start from and as the sign that the script runs.
 
 Field mapping (MAVLink unknown markers become "not provided"):
   voltages[]      pack voltage in voltages[0] (split over [0], [1] above
@@ -50,6 +67,13 @@ Field mapping (MAVLink unknown markers become "not provided"):
 ]]
 
 local MSG_BATTERY_STATUS = 147
+local MSG_NAMED_VALUE_FLOAT = 251
+local HOVER_NAME = "SOCP_HOVER"
+local HOVER_REPORT = "SOCP_HOVA"
+local HOVER_PARAM = "MOT_THST_HOVER"
+local HOVER_RANGE = { 0.125, 0.6875 } -- ArduPilot's own for MOT_THST_HOVER
+local HOVER_SCALE = { 0.8, 1.5 } -- of the vehicle's own value
+local REPORT_MS = 1000
 local PAYLOAD_LEN = 54 -- BATTERY_STATUS with its extensions
 local UPDATE_MS = 100
 local QUEUE_DEPTH = 5
@@ -77,6 +101,7 @@ local PARAMS = {
   { "MAV_ID", 0 },
   { "TIMEOUT", 3000 },
   { "MAH_SRC", 0 },
+  { "HOVER", 1 },
 }
 
 assert(param:add_table(PARAM_TABLE_KEY, PARAM_PREFIX, #PARAMS),
@@ -279,8 +304,98 @@ local function hand_over(n, s)
   return battery:handle_scripting(n - 1, st)
 end
 
-mavlink:init(QUEUE_DEPTH, 1)
+mavlink:init(QUEUE_DEPTH, 2)
 mavlink:register_rx_msgid(MSG_BATTERY_STATUS)
+mavlink:register_rx_msgid(MSG_NAMED_VALUE_FLOAT)
+
+-- Hover feed-forward ---------------------------------------------------
+
+local hover = {
+  own = nil, -- the vehicle's own MOT_THST_HOVER while socpilot's is applied
+  applied = nil, -- what the script last set
+  last_rx_ms = nil, -- when socpilot's last SOCP_HOVER arrived
+  last_report_ms = nil,
+  warned = {},
+}
+
+--- NAMED_VALUE_FLOAT fields: name (trailing NULs cut) and value.
+local function decode_named_float(payload)
+  local _, value, name = string.unpack("<I4fc10", payload)
+  return (name:gsub("%z+$", "")), value
+end
+
+local function hover_warn(key, text)
+  if not hover.warned[key] then
+    gcs:send_text(MAV_SEVERITY_WARNING, "socpilot: " .. text)
+    hover.warned[key] = true
+  end
+end
+
+--- Puts the vehicle's own value back (in RAM: it was never saved).
+local function hover_restore()
+  if hover.own ~= nil then
+    param:set(HOVER_PARAM, hover.own)
+    hover.own, hover.applied = nil, nil
+  end
+end
+
+--- Applies socpilot's value `v` (0 or less: restore), if allowed now.
+local function hover_apply(v)
+  if get("HOVER") == 0 then
+    hover_restore()
+    return
+  end
+  if v <= 0 or v ~= v then
+    hover_restore()
+    return
+  end
+  if (param:get("MOT_HOVER_LEARN") or 0) ~= 0 then
+    hover_restore()
+    hover_warn("learn", "hover feed-forward refused: set MOT_HOVER_LEARN 0")
+    return
+  end
+  if not arming:is_armed() then
+    hover_restore()
+    return
+  end
+  local now_value = param:get(HOVER_PARAM)
+  if now_value == nil then
+    return
+  end
+  if hover.own == nil then
+    hover.own = now_value
+  elseif hover.applied ~= nil and math.abs(now_value - hover.applied) > 1e-6 then
+    -- Written by someone else: that is the vehicle's own now.
+    hover.own = now_value
+    gcs:send_text(MAV_SEVERITY_INFO, string.format(
+      "socpilot: %s changed to %.3f elsewhere", HOVER_PARAM, now_value))
+  end
+  local lo = math.max(HOVER_RANGE[1], hover.own * HOVER_SCALE[1])
+  local hi = math.min(HOVER_RANGE[2], hover.own * HOVER_SCALE[2])
+  local value = math.min(math.max(v, lo), hi)
+  if param:set(HOVER_PARAM, value) then
+    hover.applied = value
+  end
+end
+
+--- The timeout, disarm and report side, every update.
+local function hover_tick(now)
+  if hover.own ~= nil then
+    local silent = hover.last_rx_ms == nil or
+      ((now - hover.last_rx_ms) & 0xFFFFFFFF) > get("TIMEOUT")
+    if silent or not arming:is_armed() or get("HOVER") == 0 then
+      hover_restore()
+    end
+  end
+  if get("HOVER") ~= 0 and (hover.last_report_ms == nil or
+      ((now - hover.last_report_ms) & 0xFFFFFFFF) >= REPORT_MS) then
+    local v = param:get(HOVER_PARAM)
+    if v ~= nil then
+      gcs:send_named_float(HOVER_REPORT, v)
+    end
+    hover.last_report_ms = now
+  end
+end
 
 local last_rx_ms = nil -- when the last accepted message arrived
 local last_state = nil -- what was last handed over
@@ -289,17 +404,41 @@ local timed_out_reported = false
 local backend_warned = false
 local announced = false
 
---- The fields of `msg` if it is socpilot's BATTERY_STATUS for us.
+--- socpilot's hover feed-forward in `msg`, if it is one: the value.
+--- It comes from socpilot's onboard-computer component (191) or its
+--- battery component (SOCP_COMPID).
+local function accept_hover(h, payload)
+  if h.msgid ~= MSG_NAMED_VALUE_FLOAT then
+    return nil
+  end
+  if h.compid ~= 191 and h.compid ~= get("COMPID") then
+    return nil
+  end
+  local name, value = decode_named_float(payload)
+  if name ~= HOVER_NAME then
+    return nil
+  end
+  return value
+end
+
+--- The fields of `msg` if it is socpilot's BATTERY_STATUS for us, or
+--- (nil, nil, value) for its hover feed-forward.
 local function accept(msg)
   local h, payload = split_message(msg)
-  if not h or h.msgid ~= MSG_BATTERY_STATUS then
+  if not h then
     return nil
   end
   local sysid = get("SYSID")
   if sysid == nil or sysid <= 0 then
     sysid = own_sysid()
   end
-  if h.sysid ~= sysid or h.compid ~= get("COMPID") then
+  if h.sysid ~= sysid then
+    return nil
+  end
+  if h.msgid ~= MSG_BATTERY_STATUS then
+    return nil, nil, accept_hover(h, payload)
+  end
+  if h.compid ~= get("COMPID") then
     return nil
   end
   local f = decode(payload)
@@ -329,11 +468,15 @@ local function update()
     if msg == nil then
       break
     end
-    local f, h = accept(msg)
+    local f, h, hover_value = accept(msg)
     if f then
       newest, header = f, h
+    elseif hover_value ~= nil then
+      hover.last_rx_ms = now
+      hover_apply(hover_value)
     end
   end
+  hover_tick(now)
   if not enabled then
     return -- drained, so re-enabling does not hand over old messages
   end
@@ -384,6 +527,7 @@ local function protected_update()
   local ok, err = pcall(update)
   if not ok then
     gcs:send_text(MAV_SEVERITY_WARNING, "socpilot: " .. tostring(err))
+    pcall(hover_restore)
     return protected_update, 1000
   end
   return protected_update, UPDATE_MS
@@ -397,6 +541,7 @@ if SOCPILOT_BATTERY_TEST then
   SOCPILOT_BATTERY_TEST.voltages_of = voltages_of
   SOCPILOT_BATTERY_TEST.to_state = to_state
   SOCPILOT_BATTERY_TEST.batt_prefix = batt_prefix
+  SOCPILOT_BATTERY_TEST.decode_named_float = decode_named_float
 end
 
 gcs:send_text(MAV_SEVERITY_INFO, "socpilot_battery loaded")

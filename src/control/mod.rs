@@ -30,6 +30,6 @@ pub use altitude::{AltitudeConfig, AltitudeController, AltitudeLaw, AltitudeLoop
 pub use cascade::{CascadeConfig, CascadeController};
 pub use compensator::{CompensationConfig, KbApplication, KbCompensator};
 pub use output::{
-    Command, FeedforwardConfig, OutputRequest, PwmMap, RcConfig, ThrustConfig, ThrustMode,
-    ThrustOutput,
+    Command, FeedforwardConfig, FeedforwardVia, OutputRequest, PwmMap, RcConfig, ThrustConfig,
+    ThrustMode, ThrustOutput,
 };

@@ -119,11 +119,28 @@ impl PwmMap {
     }
 }
 
+/// `thrust.feedforward.via`: how the hover-thrust value reaches the
+/// autopilot.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FeedforwardVia {
+    /// NAMED_VALUE_FLOAT `SOCP_HOVER` to socpilot's ArduPilot script, which
+    /// sets the parameter in RAM without saving it and puts the vehicle's
+    /// own value back when socpilot stops, the link is lost, or the vehicle
+    /// disarms or reboots. ArduPilot only; the default.
+    #[default]
+    Bridge,
+    /// PARAM_SET: ArduPilot and PX4 save every one to their parameter
+    /// storage (flash or FRAM, which wears), and a crash of socpilot leaves
+    /// the last value saved. Only on request.
+    ParamSet,
+}
+
 /// `thrust.feedforward`: writing the autopilot's hover-thrust parameter.
 ///
-/// Autopilots typically persist a PARAM_SET to storage, and apply the new
-/// hover thrust at once, so writes are rationed (dead band, minimum
-/// interval) and each one changes the value by at most `max_step`.
+/// The new hover thrust applies at once, and a PARAM_SET is saved to
+/// storage, so writes are rationed (dead band, minimum interval) and each
+/// one changes the value by at most `max_step`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct FeedforwardConfig {
@@ -131,6 +148,9 @@ pub struct FeedforwardConfig {
     /// autopilot flavour (ArduPilot MOT_THST_HOVER, PX4 MPC_THR_HOVER).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub param_name: Option<String>,
+    /// How the value reaches the autopilot: `bridge` (default) or
+    /// `param_set`.
+    pub via: FeedforwardVia,
     /// Hover thrust fraction on a full pack; the value written is base × kb.
     /// Default `0.5`.
     pub base: f64,
@@ -155,6 +175,7 @@ impl Default for FeedforwardConfig {
     fn default() -> Self {
         Self {
             param_name: None,
+            via: FeedforwardVia::default(),
             base: 0.5,
             dead_band: 0.005,
             max_step: 0.01,

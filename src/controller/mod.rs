@@ -34,7 +34,7 @@ use mavlink::dialects::common::{MavCmd, MavMessage, MavResult, MavSeverity};
 use crate::battery::estimator::{ChargeState, Estimate, Estimator, Faults};
 use crate::config::SensorSource;
 use crate::config::Settings;
-use crate::control::{Command, ThrustMode};
+use crate::control::{Command, FeedforwardVia, ThrustMode};
 use crate::link::ids::{ComponentId, Identity, SystemId};
 use crate::link::messages::{self, AttitudeHold, CommandContext, CopterMode, params};
 use crate::link::telemetry::{self, BatteryReport, ComponentKind, DataHealth, StatusTextIds};
@@ -118,6 +118,17 @@ const MAX_MAVLINK_STALE_S: f64 = 2.0;
 
 /// How old the autopilot's altitude may be for the eq. 15 loop.
 const ALTITUDE_MAX_AGE: Seconds = Seconds(0.5);
+/// How old the ArduPilot script's hover report may be to start from: it
+/// reports once a second.
+const HOVER_BRIDGE_MAX_AGE: Seconds = Seconds(3.0);
+/// How often the hover value is repeated to the script while engaged
+/// (its timeout is 3 s).
+const HOVER_BRIDGE_REPEAT: Seconds = Seconds(1.0);
+
+/// Whether something heard `at` is at most `max_age` old at `now`.
+fn fresh_within(at: Seconds, now: Seconds, max_age: Seconds) -> bool {
+    now.0 >= at.0 && now.0 - at.0 <= max_age.0
+}
 
 /// How old the autopilot's reported throttle may be to engage from.
 const THROTTLE_MAX_AGE: Seconds = Seconds(1.0);
@@ -158,6 +169,13 @@ pub struct Controller {
     samples: u64,
     last_engagement: Engagement,
     hover_param_original: Option<f32>,
+    /// The hover value socpilot's ArduPilot script last reported flying,
+    /// and when (feed-forward through the bridge starts from it).
+    hover_bridge: Option<(f32, Seconds)>,
+    /// The hover value last sent through the bridge, and when: repeated
+    /// every second while engaged, as the script gives the vehicle its own
+    /// value back after its timeout without one.
+    hover_sent: Option<(f32, Seconds)>,
     double_compensation: Option<String>,
     setpoint_m: Option<f64>,
     /// When `setpoint_m` was given (None: the altitude held at engagement).
@@ -217,6 +235,7 @@ impl Controller {
             ctx: CommandContext {
                 target: autopilot,
                 hover_param: params::MOT_THST_HOVER,
+                hover_via: c.thrust.feedforward.via,
                 time_boot_ms: 0,
                 attitude: AttitudeHold::ZeroRates,
             },
@@ -231,6 +250,8 @@ impl Controller {
             samples: 0,
             last_engagement: Engagement::Released(ReleaseReason::Starting),
             hover_param_original: None,
+            hover_bridge: None,
+            hover_sent: None,
             double_compensation: None,
             setpoint_m: None,
             setpoint_at: None,
@@ -509,6 +530,17 @@ impl Controller {
             }
         }
         match msg {
+            MavMessage::NAMED_VALUE_FLOAT(v)
+                if u8::try_from(header.system_id).ok() == Some(self.autopilot.system.get())
+                    && header.component_id == self.autopilot.component.get()
+                    && messages::named_float_name(v).as_deref()
+                        == Some(messages::HOVER_BRIDGE_REPORT) =>
+            {
+                // socpilot's ArduPilot script runs, flying this hover value.
+                if v.value.is_finite() {
+                    self.hover_bridge = Some((v.value, now));
+                }
+            }
             MavMessage::COMMAND_LONG(c) => self.on_command(now, header, c, out),
             MavMessage::COMMAND_INT(c) => {
                 self.on_command(now, header, &commands::command_int_as_long(c), out)
@@ -536,6 +568,7 @@ impl Controller {
         let mut pre = self.tracker.preconditions(now, self.required_mode());
         pre.compensation_conflict = self.double_compensation.is_some();
         pre.guided_timeout_too_long = self.guided_timeout_too_long();
+        pre.storage_wear = self.feedforward_wears_storage();
         self.ask_guided_timeout(now, out);
         pre.mode_ok &= self.engagement_allowed && !self.handover.holds_off_engagement();
         let altitude = self.tracker.altitude(now, ALTITUDE_MAX_AGE);
@@ -574,10 +607,16 @@ impl Controller {
             },
             current_output: match mode {
                 ThrustMode::Setpoint => self.tracker.throttle(now, THROTTLE_MAX_AGE),
-                ThrustMode::Feedforward => self
-                    .tracker
-                    .param(&self.ctx.hover_param)
-                    .map(|p| f64::from(p.value)),
+                ThrustMode::Feedforward => match self.settings.config.thrust.feedforward.via {
+                    FeedforwardVia::Bridge => self
+                        .hover_bridge
+                        .filter(|(_, at)| fresh_within(*at, now, HOVER_BRIDGE_MAX_AGE))
+                        .map(|(v, _)| f64::from(v)),
+                    FeedforwardVia::ParamSet => self
+                        .tracker
+                        .param(&self.ctx.hover_param)
+                        .map(|p| f64::from(p.value)),
+                },
                 _ => None,
             },
         };
@@ -602,7 +641,20 @@ impl Controller {
             }
             self.last_engagement = tick.engagement;
         }
-        if let Some(cmd) = tick.command {
+        let mut command = tick.command;
+        if !matches!(tick.engagement, Engagement::Engaged) {
+            self.hover_sent = None;
+        } else if command.is_none()
+            && self.ctx.hover_via == FeedforwardVia::Bridge
+            && let Some((value, at)) = self.hover_sent
+            && now.0 - at.0 >= HOVER_BRIDGE_REPEAT.0
+        {
+            command = Some(Command::HoverThrustParam { value });
+        }
+        if let Some(Command::HoverThrustParam { value }) = command {
+            self.hover_sent = Some((value, now));
+        }
+        if let Some(cmd) = command {
             self.ctx.time_boot_ms = self.time_boot_ms(now);
             if let Command::AttitudeThrust { thrust } = cmd {
                 let u = f64::from(thrust);
@@ -695,16 +747,36 @@ impl Controller {
                     Err(e) => tracing::warn!(error = %e, "cannot build the RC release"),
                 }
             }
-            ThrustMode::Feedforward => {
-                if let Some(v) = self.hover_param_original
-                    && let Ok(m) = messages::param_set(self.autopilot, &self.ctx.hover_param, v)
-                {
-                    self.send(self.companion, m, out);
+            ThrustMode::Feedforward => match self.settings.config.thrust.feedforward.via {
+                // The script puts the vehicle's own value back (and does
+                // so by itself if this never arrives).
+                FeedforwardVia::Bridge => {
+                    let at = self.time_boot_ms(now);
+                    if let Ok(m) = messages::hover_bridge(at, 0.0) {
+                        self.send(self.companion, m, out);
+                    }
                 }
-            }
+                FeedforwardVia::ParamSet => {
+                    if let Some(v) = self.hover_param_original
+                        && let Ok(m) = messages::param_set(self.autopilot, &self.ctx.hover_param, v)
+                    {
+                        self.send(self.companion, m, out);
+                    }
+                }
+            },
             ThrustMode::Setpoint => self.hand_back(now, reason, out),
             ThrustMode::Off => {}
         }
+    }
+
+    /// Feed-forward through the bridge on PX4, which has none: the only way
+    /// there is PARAM_SET, which PX4 saves every time, and the
+    /// configuration did not ask for it.
+    fn feedforward_wears_storage(&self) -> bool {
+        let t = &self.settings.config.thrust;
+        t.mode == ThrustMode::Feedforward
+            && t.feedforward.via == FeedforwardVia::Bridge
+            && self.tracker.flavour() == Some(Flavour::Px4)
     }
 
     /// In set-point mode: whether the autopilot's guided timeout is

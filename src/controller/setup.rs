@@ -10,7 +10,7 @@ use mavlink::dialects::common::MavSeverity;
 use super::{Action, Controller, MAVLINK_SAMPLE_PERIOD_MS};
 use crate::config::SensorSource;
 use crate::config::Settings;
-use crate::control::ThrustMode;
+use crate::control::{FeedforwardVia, ThrustMode};
 use crate::link::messages::{self, MessageInterval, ParamId, params};
 use crate::link::tracker::Flavour;
 use crate::units::Seconds;
@@ -64,6 +64,17 @@ impl Controller {
             }
         }
         self.ctx.hover_param = hover_param(&self.settings, flavour);
+        if mode == ThrustMode::Feedforward
+            && flavour == Flavour::Px4
+            && self.settings.config.thrust.feedforward.via == FeedforwardVia::Bridge
+        {
+            self.statustext(
+                MavSeverity::MAV_SEVERITY_WARNING,
+                "feed-forward refused: PX4 saves every parameter write; \
+                 use set-point mode, or thrust.feedforward.via = param_set",
+                out,
+            );
+        }
         // Another autopilot, or the same one rebooted: ask again.
         self.guided_timeout_s = None;
         let mut wanted = vec![
@@ -104,16 +115,16 @@ impl Controller {
             ))
         } else if *id == params::MC_BAT_SCALE_EN && value != 0.0 {
             Some("MC_BAT_SCALE_EN = 1: the autopilot scales thrust by voltage itself".to_string())
+        } else if *id == params::MOT_HOVER_LEARN && value != 0.0 && mode == ThrustMode::Feedforward
+        {
+            // The learner follows the sagging pack itself, fights the
+            // writes, and saves what it learnt on disarm.
+            Some(format!(
+                "MOT_HOVER_LEARN = {value}: the autopilot learns the hover thrust itself"
+            ))
         } else {
             None
         };
-        if *id == params::MOT_HOVER_LEARN && value != 0.0 && mode == ThrustMode::Feedforward {
-            self.statustext(
-                MavSeverity::MAV_SEVERITY_WARNING,
-                "MOT_HOVER_LEARN is on: it fights the hover-thrust writes",
-                out,
-            );
-        }
         if let Some(c) = conflict {
             if mode != ThrustMode::Off && self.double_compensation.is_none() {
                 self.statustext(
@@ -123,7 +134,9 @@ impl Controller {
                 );
             }
             self.double_compensation = Some(c);
-        } else if (*id == params::MOT_BAT_VOLT_MAX || *id == params::MC_BAT_SCALE_EN)
+        } else if (*id == params::MOT_BAT_VOLT_MAX
+            || *id == params::MC_BAT_SCALE_EN
+            || *id == params::MOT_HOVER_LEARN)
             && self
                 .double_compensation
                 .as_deref()

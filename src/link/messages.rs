@@ -609,6 +609,37 @@ pub fn component_heartbeat(mavtype: MavType) -> MavMessage {
     })
 }
 
+/// NAMED_VALUE_FLOAT name of socpilot's hover feed-forward to its
+/// ArduPilot script (0: the vehicle's own value back).
+pub const HOVER_BRIDGE_NAME: &str = "SOCP_HOVER";
+/// NAMED_VALUE_FLOAT name of the script's report of the hover value flying.
+pub const HOVER_BRIDGE_REPORT: &str = "SOCP_HOVA";
+
+/// The hover feed-forward for socpilot's ArduPilot script: `value` the
+/// MOT_THST_HOVER to fly with, 0 to give the vehicle its own back.
+pub fn hover_bridge(time_boot_ms: u32, value: f32) -> Result<MavMessage, BuildError> {
+    if !value.is_finite() || value < 0.0 {
+        return Err(BuildError::NotFinite {
+            what: "hover feed-forward",
+            value: f64::from(value),
+        });
+    }
+    Ok(super::telemetry::named_float(
+        time_boot_ms,
+        HOVER_BRIDGE_NAME,
+        value,
+    ))
+}
+
+/// A NAMED_VALUE_FLOAT's name, its trailing NULs cut; None unless ASCII.
+pub fn named_float_name(m: &mavlink::dialects::common::NAMED_VALUE_FLOAT_DATA) -> Option<String> {
+    let bytes: &[u8] = &m.name[..];
+    let end = bytes.iter().position(|&b| b == 0).unwrap_or(bytes.len());
+    let name = &bytes[..end];
+    name.is_ascii()
+        .then(|| String::from_utf8_lossy(name).into_owned())
+}
+
 /// What the link needs to turn a pipeline [`Command`] into a message.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CommandContext {
@@ -617,6 +648,8 @@ pub struct CommandContext {
     /// The hover-thrust parameter `Command::HoverThrustParam` writes
     /// (per autopilot flavour, or configured).
     pub hover_param: ParamId,
+    /// How `Command::HoverThrustParam` reaches the autopilot.
+    pub hover_via: crate::control::FeedforwardVia,
     /// The sender's boot time, for SET_ATTITUDE_TARGET.
     pub time_boot_ms: u32,
     /// The attitude SET_ATTITUDE_TARGET asks for alongside the thrust.
@@ -631,7 +664,12 @@ pub fn command_message(cmd: &Command, ctx: &CommandContext) -> Result<MavMessage
         Command::AttitudeThrust { thrust } => {
             attitude_thrust(ctx.target, ctx.time_boot_ms, thrust, ctx.attitude)
         }
-        Command::HoverThrustParam { value } => param_set(ctx.target, &ctx.hover_param, value),
+        Command::HoverThrustParam { value } => match ctx.hover_via {
+            crate::control::FeedforwardVia::Bridge => hover_bridge(ctx.time_boot_ms, value),
+            crate::control::FeedforwardVia::ParamSet => {
+                param_set(ctx.target, &ctx.hover_param, value)
+            }
+        },
         Command::RcThrottle { channel, pwm_us } => rc_throttle(ctx.target, channel, pwm_us),
     }
 }

@@ -346,10 +346,15 @@ impl NamedValue {
 /// NAMED_VALUE_FLOAT of one series. A NaN is sent as such: a plot shows a
 /// gap, which is what an unknown value is.
 pub fn named_value(time_boot_ms: u32, which: NamedValue, value: f64) -> MavMessage {
+    named_float(time_boot_ms, which.name(), value as f32)
+}
+
+/// A NAMED_VALUE_FLOAT; `name` is cut to the field's 10 bytes.
+pub fn named_float(time_boot_ms: u32, name: &str, value: f32) -> MavMessage {
     MavMessage::NAMED_VALUE_FLOAT(NAMED_VALUE_FLOAT_DATA {
         time_boot_ms,
-        value: value as f32,
-        name: ascii_field_full(which.name()),
+        value,
+        name: ascii_field_full(name),
     })
 }
 

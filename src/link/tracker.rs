@@ -37,6 +37,9 @@ pub struct Preconditions {
     /// `safety.max_guid_timeout_s`: a lost link would leave it flying the
     /// last set-point for too long.
     pub guided_timeout_too_long: bool,
+    /// The output would write parameters the autopilot saves to storage
+    /// (feed-forward by PARAM_SET where no bridge exists, not asked for).
+    pub storage_wear: bool,
 }
 
 impl Preconditions {
@@ -47,6 +50,7 @@ impl Preconditions {
         mode_ok: true,
         compensation_conflict: false,
         guided_timeout_too_long: false,
+        storage_wear: false,
     };
 }
 
@@ -391,6 +395,7 @@ impl AutopilotTracker {
             // Known only from parameters; the caller decides.
             compensation_conflict: false,
             guided_timeout_too_long: false,
+            storage_wear: false,
         }
     }
 

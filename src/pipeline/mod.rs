@@ -77,6 +77,9 @@ pub enum ReleaseReason {
     /// a lost link, or socpilot itself stopping, would leave the vehicle
     /// flying the last set-point for too long.
     GuidedTimeoutTooLong,
+    /// Feed-forward would write a parameter the autopilot saves each time
+    /// (PX4 has no bridge), and `thrust.feedforward.via` did not ask for it.
+    StorageWear,
     /// The cause of the last release has not been clear for
     /// `safety.reengage_after_s` yet.
     Settling,
@@ -124,6 +127,7 @@ impl std::fmt::Display for ReleaseReason {
             Self::NoStartingValue => "autopilot's value unknown",
             Self::DoubleCompensation => "autopilot compensates sag",
             Self::GuidedTimeoutTooLong => "guided timeout too long",
+            Self::StorageWear => "parameter writes would wear storage",
             Self::Settling => "waiting for fault to clear",
             Self::ReleaseLimit => "too many releases",
         })
@@ -338,6 +342,9 @@ impl Pipeline {
         }
         if p.guided_timeout_too_long {
             return Some(ReleaseReason::GuidedTimeoutTooLong);
+        }
+        if p.storage_wear {
+            return Some(ReleaseReason::StorageWear);
         }
         self.data_fault(inputs)
     }

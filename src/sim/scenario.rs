@@ -342,6 +342,10 @@ pub struct RunReport {
     /// lockstep runs only.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub samples: Option<u64>,
+    /// Parameter writes the fake autopilot saved to storage (ArduPilot
+    /// saves each PARAM_SET that changes a value); lockstep runs only.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub param_saves: Option<u64>,
     pub sim_s: f64,
     pub wall_s: f64,
     /// Per set-point step (hover).
@@ -449,17 +453,7 @@ pub fn run_with_progress(
     let opts = opts.resolved()?;
     let mut r = Runner::new(&opts)?;
     r.run(progress);
-    let over_range = r.controller.over_range_samples();
-    let spikes = r.controller.spike_samples();
-    let samples = r.controller.samples();
-    let spike_reports = r.spike_reports;
-    let mut result = r.script.finish();
-    result.report.wall_s = wall.elapsed().as_secs_f64();
-    result.report.over_range_samples = Some(over_range);
-    result.report.spike_samples = Some(spikes);
-    result.report.spike_reports = Some(spike_reports);
-    result.report.samples = Some(samples);
-    Ok(result)
+    Ok(r.finish(wall).0)
 }
 
 /// One input the lockstep run gave socpilot's controller core, in order.
@@ -522,18 +516,8 @@ pub fn run_recorded(opts: &RunOptions) -> Result<(RunResult, Recording), Scenari
         lost: Vec::new(),
     });
     r.run(&mut |_| {});
-    let over_range = r.controller.over_range_samples();
-    let spikes = r.controller.spike_samples();
-    let samples = r.controller.samples();
-    let spike_reports = r.spike_reports;
-    let mut result = r.script.finish();
-    result.report.wall_s = wall.elapsed().as_secs_f64();
-    result.report.over_range_samples = Some(over_range);
-    result.report.spike_samples = Some(spikes);
-    result.report.spike_reports = Some(spike_reports);
-    result.report.samples = Some(samples);
-    let recording = r.recording.take().expect("set above");
-    Ok((result, recording))
+    let (result, recording) = r.finish(wall);
+    Ok((result, recording.expect("set above")))
 }
 
 /// What a run of `opts` needs besides the world, whether lockstep or in
@@ -948,6 +932,25 @@ impl<'a> Runner<'a> {
             self.throttle,
             self.reported,
         );
+    }
+
+    /// The run's result with the controller's and the autopilot's counts,
+    /// and the recording if one was kept.
+    fn finish(mut self, wall: Instant) -> (RunResult, Option<Recording>) {
+        let over_range = self.controller.over_range_samples();
+        let spikes = self.controller.spike_samples();
+        let samples = self.controller.samples();
+        let saves = self.autopilot.param_saves();
+        let recording = self.recording.take();
+        let mut result = self.script.finish();
+        let report = &mut result.report;
+        report.wall_s = wall.elapsed().as_secs_f64();
+        report.over_range_samples = Some(over_range);
+        report.spike_samples = Some(spikes);
+        report.spike_reports = Some(self.spike_reports);
+        report.samples = Some(samples);
+        report.param_saves = Some(saves);
+        (result, recording)
     }
 
     fn control_tick(&mut self, now: Seconds) {

@@ -447,6 +447,7 @@ impl Script {
             spike_samples: None,
             spike_reports: None,
             samples: None,
+            param_saves: None,
             sim_s: self.t,
             wall_s: 0.0,
             steps: self.altitude.steps().to_vec(),

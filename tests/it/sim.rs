@@ -5,6 +5,7 @@ use std::process::Command;
 
 use socpilot::battery::profile::Profile;
 use socpilot::config::Config;
+use socpilot::control::{AltitudeLaw, FeedforwardVia};
 use socpilot::sim::scenario::{RunOptions, ScenarioKind, SimMode, run};
 
 fn settings(profile: &str, parallel: u32) -> socpilot::config::Settings {
@@ -58,30 +59,45 @@ fn a_short_hover_takes_off_and_holds_in_every_mode() {
 /// The step test against ArduCopter 4.7 SITL's own figures (10 ↔ 12 m
 /// every 15 s, IAE over 10 s): ArduPilot's loop about 3.4 m·s per step
 /// with 0.07–0.10 m overshoot and steps alike within a few percent, its
-/// voltage compensation keeping the hover demand flat; socpilot's eq. 15
-/// set-point faster (about 2.6 m·s) with more overshoot. Eight minutes
-/// (about 30 steps) of the discharge; the README has the whole one.
+/// voltage compensation keeping the hover demand flat; the paper's eq. 15
+/// set-point faster (about 2.6 m·s) with more overshoot, as SITL flew it.
+/// socpilot's default set-point loop (the cascade) flies the steps as
+/// ArduPilot's does, with less overshoot than ArduPilot's own. Eight
+/// minutes (about 30 steps) of the discharge; the README has the whole one.
 #[test]
 fn the_step_test_flies_as_ardupilot_sitl_does() {
-    let modes = [SimMode::Off, SimMode::ApVolt, SimMode::Setpoint];
-    let reports = side_by_side(&modes, |&mode| {
-        run(&short(ScenarioKind::Steps, mode, 1, 8.0))
-            .unwrap()
-            .report
+    let cases = [
+        (SimMode::Off, AltitudeLaw::Cascade),
+        (SimMode::ApVolt, AltitudeLaw::Cascade),
+        (SimMode::Setpoint, AltitudeLaw::Eq15),
+        (SimMode::Setpoint, AltitudeLaw::Cascade),
+    ];
+    let reports = side_by_side(&cases, |&(mode, law)| {
+        let mut opts = short(ScenarioKind::Steps, mode, 1, 8.0);
+        opts.settings.config.altitude.law = law;
+        run(&opts).unwrap().report
     });
-    for (&mode, r) in modes.iter().zip(&reports) {
+    for (&(mode, law), r) in cases.iter().zip(&reports) {
         let s = r.step_summary.expect("steps flown");
         assert!(s.count >= 25, "{mode:?}: {s:?}");
         assert!(r.steps.iter().all(|st| (st.to_m - st.from_m).abs() == 2.0));
-        if mode == SimMode::Setpoint {
-            assert!((2.3..2.95).contains(&s.iae_min_m_s), "{s:?}");
-            assert!(s.iae_max_m_s < 3.0, "{s:?}");
-            assert!((0.12..0.25).contains(&s.overshoot_max_m), "{s:?}");
-        } else {
-            assert!((3.2..3.6).contains(&s.iae_min_m_s), "{mode:?}: {s:?}");
-            assert!(s.iae_max_m_s < 3.6, "{mode:?}: {s:?}");
-            assert!(s.spread < 1.05, "{mode:?}: {s:?}");
-            assert!((0.03..0.12).contains(&s.overshoot_max_m), "{mode:?}: {s:?}");
+        match (mode, law) {
+            (SimMode::Setpoint, AltitudeLaw::Eq15) => {
+                assert!((2.3..2.95).contains(&s.iae_min_m_s), "{s:?}");
+                assert!(s.iae_max_m_s < 3.0, "{s:?}");
+                assert!((0.12..0.25).contains(&s.overshoot_max_m), "{s:?}");
+            }
+            (SimMode::Setpoint, AltitudeLaw::Cascade) => {
+                assert!((3.1..3.5).contains(&s.iae_min_m_s), "{s:?}");
+                assert!(s.spread < 1.03, "{s:?}");
+                assert!(s.overshoot_max_m < 0.05, "{s:?}");
+            }
+            _ => {
+                assert!((3.2..3.6).contains(&s.iae_min_m_s), "{mode:?}: {s:?}");
+                assert!(s.iae_max_m_s < 3.6, "{mode:?}: {s:?}");
+                assert!(s.spread < 1.05, "{mode:?}: {s:?}");
+                assert!((0.03..0.12).contains(&s.overshoot_max_m), "{mode:?}: {s:?}");
+            }
         }
         assert!(!r.ground_contact, "{mode:?}");
     }
@@ -95,9 +111,37 @@ fn the_step_test_flies_as_ardupilot_sitl_does() {
     assert!(rise(off) > 0.01, "{off:?}");
     assert!(rise(volt) < 0.5 * rise(off), "{volt:?} vs {off:?}");
     assert!(off.mot_thst_hover_last > off.mot_thst_hover_first);
-    // socpilot in set-point mode is quicker than ArduPilot's own loop.
-    let iae = |r: &socpilot::sim::scenario::RunReport| r.step_summary.unwrap().iae_mean_m_s;
-    assert!(iae(&reports[2]) < iae(&reports[0]) - 0.4);
+    let summary = |i: usize| reports[i].step_summary.unwrap();
+    // Eq. 15 is quicker than ArduPilot's own loop, with more overshoot.
+    assert!(summary(2).iae_mean_m_s < summary(0).iae_mean_m_s - 0.4);
+    // The cascade overshoots less than ArduPilot with MOT_BAT_VOLT_MAX.
+    assert!(summary(3).overshoot_max_m < summary(1).overshoot_max_m);
+}
+
+/// Feed-forward on ArduPilot goes through socpilot's script, which sets
+/// MOT_THST_HOVER without saving it: the hover value follows kb through
+/// the discharge and the parameter storage is never written. Asked for,
+/// PARAM_SET does the same job and saves every write.
+#[test]
+fn feed_forward_through_the_bridge_saves_nothing() {
+    let vias = [FeedforwardVia::Bridge, FeedforwardVia::ParamSet];
+    let reports = side_by_side(&vias, |&via| {
+        let mut opts = short(ScenarioKind::Steps, SimMode::Feedforward, 1, 8.0);
+        opts.settings.config.thrust.feedforward.via = via;
+        run(&opts).unwrap().report
+    });
+    for (via, r) in vias.iter().zip(&reports) {
+        let h = r.hover_trend.expect("hovered");
+        assert!(
+            h.mot_thst_hover_last > h.mot_thst_hover_first + 0.01,
+            "{via:?}: {h:?}"
+        );
+        assert_eq!(r.releases, 0, "{via:?}");
+    }
+    assert_eq!(reports[0].param_saves, Some(0));
+    let saves = reports[1].param_saves.unwrap();
+    assert!(saves >= 3, "{saves}");
+    eprintln!("param saves in 8 simulated minutes: bridge 0, PARAM_SET {saves}");
 }
 
 #[test]

@@ -10,7 +10,7 @@ use mavlink::dialects::common::{
     MavResult,
 };
 
-use super::{AutopilotCore, AutopilotError};
+use super::{AutopilotCore, AutopilotError, hover_bridge};
 use crate::link::ids::Identity;
 use crate::link::messages::{
     FORCE_ARM_DISARM_MAGIC, GUID_OPTIONS_THRUST_AS_THRUST, MessageInterval, RC_IGNORE,
@@ -84,6 +84,15 @@ impl AutopilotCore {
             }
             MavMessage::RC_CHANNELS_OVERRIDE(o) => {
                 self.handle_rc_override(now, sender, &rc_channel_values(o));
+                Vec::new()
+            }
+            MavMessage::NAMED_VALUE_FLOAT(_)
+                if self.config.hover_bridge && sender.system == self.config.companion_system =>
+            {
+                if let Some(v) = hover_bridge::HoverBridge::value_of(msg) {
+                    self.hover_bridge
+                        .on_value(&mut self.params, self.armed, v, now);
+                }
                 Vec::new()
             }
             _ => Vec::new(),

@@ -52,6 +52,7 @@
 mod battery;
 mod commands;
 mod flight;
+mod hover_bridge;
 mod modes;
 mod motors;
 mod params;
@@ -162,6 +163,9 @@ pub struct AutopilotConfig {
     pub home_amsl_m: f64,
     /// How its battery readings are made and sent.
     pub power_module: PowerModuleModel,
+    /// Whether it runs socpilot's script, whose hover feed-forward sets
+    /// MOT_THST_HOVER without saving it. Default true.
+    pub hover_bridge: bool,
 }
 
 impl Default for AutopilotConfig {
@@ -172,6 +176,7 @@ impl Default for AutopilotConfig {
             params: AutopilotParams::default(),
             home_amsl_m: 100.0,
             power_module: PowerModuleModel::default(),
+            hover_bridge: true,
         }
     }
 }
@@ -237,6 +242,11 @@ pub struct AutopilotCore {
     gain: f64,
     source: ThrottleSource,
     streams: Vec<Stream>,
+    /// socpilot's script's hover feed-forward.
+    hover_bridge: hover_bridge::HoverBridge,
+    /// Parameter writes saved to storage (ArduPilot saves each PARAM_SET
+    /// that changes a value); kept across reboots, as wear is.
+    param_saves: u64,
 }
 
 impl AutopilotCore {
@@ -268,7 +278,19 @@ impl AutopilotCore {
             gain: 1.0,
             source: ThrottleSource::Disarmed,
             streams: Stream::defaults(),
+            hover_bridge: hover_bridge::HoverBridge::default(),
+            param_saves: 0,
         }
+    }
+
+    /// Parameter writes it has saved to storage since it was made.
+    pub fn param_saves(&self) -> u64 {
+        self.param_saves
+    }
+
+    /// MOT_THST_HOVER as it flies now.
+    pub fn hover_param(&self) -> f64 {
+        self.params.mot_thst_hover
     }
 
     /// Its MAVLink ids: the header to send its messages with.
@@ -280,10 +302,15 @@ impl AutopilotCore {
     /// battery back to 100 %, streams at their defaults, overrides and
     /// set-points dropped. Parameters are kept (they live in its storage).
     pub fn reboot(&mut self, now: Seconds) {
+        // What the script set was never saved: storage holds the own value.
+        let mut bridge = std::mem::take(&mut self.hover_bridge);
+        bridge.on_value(&mut self.params, false, 0.0, self.now);
         let params = std::mem::take(&mut self.params);
         let sensors = self.sensors;
+        let saves = self.param_saves;
         *self = Self::new(self.config.clone());
         self.params = params;
+        self.param_saves = saves;
         self.sensors = sensors;
         self.boot = now.0.is_finite().then_some(now.0);
         self.now = now.0;

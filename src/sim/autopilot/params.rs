@@ -408,8 +408,12 @@ impl AutopilotCore {
             tracing::debug!(%id, "PARAM_SET of an unknown parameter: no echo");
             return Vec::new();
         };
-        if let Err(e) = self.params.set(&id, f64::from(s.param_value)) {
-            tracing::debug!("{e}; echoing the old value");
+        let before = (PARAMS[index].get)(&self.params);
+        match self.params.set(&id, f64::from(s.param_value)) {
+            // ArduPilot saves a PARAM_SET that changes the stored value.
+            Ok(_) if (PARAMS[index].get)(&self.params) != before => self.param_saves += 1,
+            Ok(_) => {}
+            Err(e) => tracing::debug!("{e}; echoing the old value"),
         }
         vec![self.param_value_msg(index)]
     }

@@ -93,9 +93,18 @@ impl AutopilotCore {
                 });
             }
         }
-        due.into_iter()
+        let mut out: Vec<MavMessage> = due
+            .into_iter()
             .filter_map(|id| self.build(id, now))
-            .collect()
+            .collect();
+        if self.config.hover_bridge {
+            let boot_ms = self.time_boot_ms();
+            out.extend(
+                self.hover_bridge
+                    .tick(&mut self.params, self.armed, now, boot_ms),
+            );
+        }
+        out
     }
 
     /// Builds message `id` from the current state, if it is one it sends.
