@@ -32,6 +32,7 @@ use socpilot::config::SensorSource;
 use socpilot::daemon::service::{Runtime, run_in};
 use socpilot::hw::clock::MonotonicClock;
 use socpilot::link::ids::{ComponentId, Identity, SystemId};
+use socpilot::link::messages;
 use socpilot::link::telemetry::{BatteryReport, DataHealth, battery_status};
 use socpilot::sample::Sample;
 use socpilot::units::{Amps, Percent, Seconds, Volts};
@@ -230,6 +231,15 @@ fn main() {
         mavlink::write_v2_msg(&mut frame, header, &msg).expect("serialise");
         write_case(&mut out, case.name, &frame, &msg);
     }
+    // The hover feed-forward socpilot sends the script (feed-forward mode),
+    // from its onboard-computer component.
+    for (name, value) in [("hover", 0.45f32), ("hover_release", 0.0)] {
+        let msg = messages::hover_bridge(123_456, value).expect("a valid hover value");
+        let header = Identity::new(SystemId(SYSTEM_ID), ComponentId::ONBOARD_COMPUTER).header();
+        let mut frame = Vec::new();
+        mavlink::write_v2_msg(&mut frame, header, &msg).expect("serialise");
+        write_case(&mut out, name, &frame, &msg);
+    }
     for (name, frame) in daemon_frames() {
         // The oracle for these: the mavlink crate's decoding of the bytes.
         let mut reader = mavlink::MavlinkReader::new(&frame[..]);
@@ -244,8 +254,14 @@ fn main() {
 
 /// One case: header values, payload and fields of the MAVLink 2 `frame`.
 fn write_case(out: &mut String, name: &str, frame: &[u8], msg: &MavMessage) {
-    let MavMessage::BATTERY_STATUS(d) = msg else {
-        panic!("{name}: not a BATTERY_STATUS")
+    let fields = match msg {
+        MavMessage::BATTERY_STATUS(d) => fields(d),
+        MavMessage::NAMED_VALUE_FLOAT(v) => format!(
+            "{{ name = {:?}, value = {:?} }}",
+            messages::named_float_name(v).expect("an ASCII name"),
+            f64::from(v.value)
+        ),
+        _ => panic!("{name}: not a BATTERY_STATUS or NAMED_VALUE_FLOAT"),
     };
     // MAVLink 2 frame: STX, len, incompat, compat, seq, sysid, compid,
     // msgid (3 bytes), payload, checksum (2 bytes).
@@ -264,7 +280,7 @@ fn write_case(out: &mut String, name: &str, frame: &[u8], msg: &MavMessage) {
         frame[2],
         frame[3],
         hex(payload),
-        fields(d),
+        fields,
     )
     .expect("write to a String");
 }

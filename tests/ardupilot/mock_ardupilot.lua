@@ -10,7 +10,9 @@ checked against ArduPilot's bindings where a slip would fail on a vehicle:
   what the binding rejects: a non-integer or out-of-range integer field,
   a cell index outside 0..31, a non-number float, a non-boolean healthy
 - battery:handle_scripting(idx, state): false unless BATTn_MONITOR = 29
-- gcs:send_text, millis():toint()
+- gcs:send_text, gcs:send_named_float, millis():toint()
+- param:set (RAM only) and param:set_and_save (counted in ap.saves, as a
+  write to storage); arming:is_armed() reads ap.armed
 
 new_env(params) returns the environment to load the script in and a
 handle `ap` to drive it: ap.push(msg), ap.advance(ms), ap.calls (every
@@ -86,7 +88,8 @@ end
 
 function M.new_env(params)
   local ap = { now_ms = 0, queue = {}, calls = {}, texts = {}, params = {},
-    tables = {}, rx_ids = {}, initialised = false }
+    tables = {}, rx_ids = {}, initialised = false, saves = 0, sets = {},
+    named = {}, armed = true, stored = {} }
   local defaults = {
     SYSID_THISMAV = 1,
     BATT_MONITOR = 29, BATT_CAPACITY = 5000,
@@ -128,6 +131,28 @@ function M.new_env(params)
   function env.param:get(name)
     return ap.params[name]
   end
+  function env.param:set(name, value)
+    check_number("param:set value", value)
+    if ap.params[name] == nil then
+      return false
+    end
+    ap.params[name] = value
+    table.insert(ap.sets, { name = name, value = value, at_ms = ap.now_ms })
+    return true
+  end
+  function env.param:set_and_save(name, value)
+    if not env.param:set(name, value) then
+      return false
+    end
+    ap.saves = ap.saves + 1
+    ap.stored[name] = value
+    return true
+  end
+
+  env.arming = {}
+  function env.arming:is_armed()
+    return ap.armed
+  end
 
   env.mavlink = {}
   function env.mavlink:init(depth, n)
@@ -168,6 +193,12 @@ function M.new_env(params)
   function env.gcs:send_text(sev, text)
     check_int("send_text severity", sev, 0, 7)
     table.insert(ap.texts, { sev = sev, text = text })
+  end
+
+  function env.gcs:send_named_float(name, value)
+    assert(type(name) == "string" and #name <= 10, "send_named_float name")
+    check_number("send_named_float value", value)
+    table.insert(ap.named, { name = name, value = value, at_ms = ap.now_ms })
   end
 
   env.millis = function()

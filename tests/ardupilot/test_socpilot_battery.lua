@@ -12,10 +12,14 @@ local SCRIPT, CASES = arg[1], arg[2]
 assert(SCRIPT and CASES, "usage: test_socpilot_battery.lua SCRIPT CASES")
 package.path = (arg[0]:match("^(.*)/") or ".") .. "/?.lua;" .. package.path
 local mock = require("mock_ardupilot")
-local cases_list = dofile(CASES)
+local all_cases = dofile(CASES)
 local cases = {}
-for _, c in ipairs(cases_list) do
+local cases_list = {} -- the BATTERY_STATUS ones
+for _, c in ipairs(all_cases) do
   cases[c.name] = c
+  if c.msgid == 147 then
+    cases_list[#cases_list + 1] = c
+  end
 end
 
 -- Harness ----------------------------------------------------------------
@@ -189,10 +193,11 @@ for _, c in ipairs(cases_list) do
 end
 
 --- MAVLink's X.25 checksum over the wire header after STX, the payload and
---- the message's CRC_EXTRA (BATTERY_STATUS: 154).
+--- the message's CRC_EXTRA (BATTERY_STATUS: 154, NAMED_VALUE_FLOAT: 170).
+local CRC_EXTRA = { [147] = 154, [251] = 170 }
 local function wire_crc(c)
   local bytes = string.pack("<BBBBBBI3", c.len, c.incompat, c.compat, c.seq, c.sysid,
-    c.compid, c.msgid) .. fromhex(c.payload) .. string.char(154)
+    c.compid, c.msgid) .. fromhex(c.payload) .. string.char(CRC_EXTRA[c.msgid])
   local crc = 0xFFFF
   for i = 1, #bytes do
     local tmp = string.byte(bytes, i) ~ (crc & 0xFF)
@@ -202,7 +207,7 @@ local function wire_crc(c)
   return crc
 end
 
-for _, c in ipairs(cases_list) do
+for _, c in ipairs(all_cases) do
   test("wire checksum of " .. c.name .. " (header and payload are what was sent)", function()
     eq(wire_crc(c), c.checksum, "X.25 + CRC_EXTRA")
   end)
@@ -540,6 +545,125 @@ test("announces the source once", function()
     step()
   end
   eq(texts_with(ap, "battery 1 from 1/180"), 1, "announced once")
+end)
+
+-- Hover feed-forward ------------------------------------------------------
+
+--- The script loaded with the vehicle's own hover value and learner off.
+local function hover_env(params)
+  local p = { MOT_THST_HOVER = 0.4, MOT_HOVER_LEARN = 0 }
+  for k, v in pairs(params or {}) do
+    p[k] = v
+  end
+  return load(p)
+end
+
+local function last_named(ap, name)
+  local found
+  for _, n in ipairs(ap.named) do
+    if n.name == name then
+      found = n
+    end
+  end
+  return found
+end
+
+test("socpilot's hover frames decode", function()
+  local T = load()
+  for name, want in pairs({ hover = 0.45, hover_release = 0 }) do
+    local c = cases[name]
+    eq(c.msgid, 251, name .. " msgid")
+    eq(c.compid, 191, name .. " from the onboard computer")
+    local h, payload = T.split_message(struct(c))
+    local n, v = T.decode_named_float(payload)
+    eq(n, "SOCP_HOVER", name .. " name")
+    near(v, want, 1e-6, name .. " value")
+    eq(h.msgid, 251, name .. " header")
+  end
+end)
+
+test("hover: set in RAM, never saved, bounded, the own value back on 0", function()
+  local _, ap, step = hover_env()
+  ap.push(struct(cases.hover), 251)
+  step()
+  near(ap.params.MOT_THST_HOVER, 0.45, 1e-6, "applied")
+  ap.push(struct(cases.hover, { payload = string.pack("<I4fc10", 0, 0.9, "SOCP_HOVER") }), 251)
+  step()
+  near(ap.params.MOT_THST_HOVER, 0.6, 1e-6, "bounded to 1.5 x own")
+  ap.push(struct(cases.hover_release), 251)
+  step()
+  eq(ap.params.MOT_THST_HOVER, 0.4, "own value back")
+  eq(ap.saves, 0, "nothing saved")
+  no_errors(ap)
+end)
+
+test("hover: socpilot silent for SOCP_TIMEOUT gives the own value back", function()
+  local _, ap, step = hover_env()
+  ap.push(struct(cases.hover), 251)
+  step()
+  near(ap.params.MOT_THST_HOVER, 0.45, 1e-6, "applied")
+  for _ = 1, 29 do
+    step()
+  end
+  near(ap.params.MOT_THST_HOVER, 0.45, 1e-6, "still applied within the timeout")
+  step(200)
+  eq(ap.params.MOT_THST_HOVER, 0.4, "own value back after the timeout")
+  eq(ap.saves, 0, "nothing saved")
+end)
+
+test("hover: a disarm gives the own value back; disarmed nothing applies", function()
+  local _, ap, step = hover_env()
+  ap.push(struct(cases.hover), 251)
+  step()
+  ap.armed = false
+  step()
+  eq(ap.params.MOT_THST_HOVER, 0.4, "own value back on disarm")
+  ap.push(struct(cases.hover), 251)
+  step()
+  eq(ap.params.MOT_THST_HOVER, 0.4, "not applied on the ground")
+end)
+
+test("hover: refused while MOT_HOVER_LEARN is on, or SOCP_HOVER = 0", function()
+  local _, ap, step = hover_env({ MOT_HOVER_LEARN = 2 })
+  ap.push(struct(cases.hover), 251)
+  step()
+  eq(ap.params.MOT_THST_HOVER, 0.4, "learning: refused")
+  eq(texts_with(ap, "MOT_HOVER_LEARN 0"), 1, "said why")
+  local _, ap2, step2 = hover_env({ SOCP_HOVER = 0 })
+  ap2.push(struct(cases.hover), 251)
+  step2()
+  eq(ap2.params.MOT_THST_HOVER, 0.4, "SOCP_HOVER = 0: ignored")
+end)
+
+test("hover: a ground station's write becomes the own value", function()
+  local _, ap, step = hover_env()
+  ap.push(struct(cases.hover), 251)
+  step()
+  ap.params.MOT_THST_HOVER = 0.42
+  ap.push(struct(cases.hover), 251)
+  step()
+  ap.push(struct(cases.hover_release), 251)
+  step()
+  near(ap.params.MOT_THST_HOVER, 0.42, 1e-6, "the station's value kept")
+end)
+
+test("hover: reported once a second as SOCP_HOVA; others' frames ignored", function()
+  local _, ap, step = hover_env()
+  for _ = 1, 20 do
+    step()
+  end
+  local n = 0
+  for _, x in ipairs(ap.named) do
+    if x.name == "SOCP_HOVA" then
+      n = n + 1
+    end
+  end
+  assert(n >= 2 and n <= 3, "reports in 2 s: " .. n)
+  near(last_named(ap, "SOCP_HOVA").value, 0.4, 1e-6, "the value flying")
+  ap.push(struct(cases.hover, { compid = 1 }), 251)
+  ap.push(struct(cases.hover, { sysid = 7 }), 251)
+  step()
+  eq(ap.params.MOT_THST_HOVER, 0.4, "not socpilot's: ignored")
 end)
 
 print(string.format("%d passed, %d failed", passed, failed))
