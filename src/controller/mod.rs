@@ -910,6 +910,7 @@ mod tests {
             NoStartingValue,
             DoubleCompensation,
             GuidedTimeoutTooLong,
+            StorageWear,
             Settling,
             ReleaseLimit,
         ];
@@ -917,7 +918,8 @@ mod tests {
             match r {
                 ModeOff | Starting | ShuttingDown | AutopilotLost | Disarmed | WrongMode
                 | NoSensorData | SensorInvalid | SensorStale | NoAltitude | NoStartingValue
-                | DoubleCompensation | GuidedTimeoutTooLong | Settling | ReleaseLimit => {}
+                | DoubleCompensation | GuidedTimeoutTooLong | StorageWear | Settling
+                | ReleaseLimit => {}
             }
         }
         all.to_vec()

@@ -779,6 +779,7 @@ mod tests {
         CommandContext {
             target: AP,
             hover_param: params::MOT_THST_HOVER,
+            hover_via: crate::control::FeedforwardVia::ParamSet,
             time_boot_ms: 1234,
             attitude: AttitudeHold::level(0.0),
         }
@@ -872,6 +873,23 @@ mod tests {
         assert_eq!(m.param_type, MavParamType::MAV_PARAM_TYPE_REAL32);
         assert_eq!((m.target_system, m.target_component), (1, 1));
         assert!(param_set(AP, &params::MOT_THST_HOVER, f32::INFINITY).is_err());
+    }
+
+    #[test]
+    fn hover_through_the_bridge_is_a_named_float_never_a_param_set() {
+        let ctx = CommandContext {
+            hover_via: crate::control::FeedforwardVia::Bridge,
+            ..ctx()
+        };
+        let msg = command_message(&Command::HoverThrustParam { value: 0.55 }, &ctx).unwrap();
+        let MavMessage::NAMED_VALUE_FLOAT(m) = round_trip(&msg).1 else {
+            panic!("{msg:?}")
+        };
+        assert_eq!(named_float_name(&m).as_deref(), Some(HOVER_BRIDGE_NAME));
+        assert_eq!((m.value, m.time_boot_ms), (0.55, 1234));
+        assert!(hover_bridge(0, f32::NAN).is_err());
+        assert!(hover_bridge(0, -0.1).is_err());
+        assert!(hover_bridge(0, 0.0).is_ok());
     }
 
     #[test]

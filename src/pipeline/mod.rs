@@ -127,7 +127,7 @@ impl std::fmt::Display for ReleaseReason {
             Self::NoStartingValue => "autopilot's value unknown",
             Self::DoubleCompensation => "autopilot compensates sag",
             Self::GuidedTimeoutTooLong => "guided timeout too long",
-            Self::StorageWear => "parameter writes would wear storage",
+            Self::StorageWear => "writes would wear storage",
             Self::Settling => "waiting for fault to clear",
             Self::ReleaseLimit => "too many releases",
         })
