@@ -246,6 +246,13 @@ pub struct ThrustConfig {
     /// (0.5 · 0.8 ms = 0.4 ms/s by default); `feedforward` writes are limited
     /// by `feedforward.max_step` instead.
     pub slew_per_s: f64,
+    /// PX4 in `setpoint` mode: request OFFBOARD (MAV_CMD_DO_SET_MODE) once
+    /// the set-point stream PX4 needs before that switch has flowed for a
+    /// second in the air, once per armed period and only from ALTCTL,
+    /// POSCTL or AUTO.LOITER; and let `safety.reenter_guided` take the
+    /// vehicle back into OFFBOARD after a fault. Default `false`: the
+    /// pilot selects OFFBOARD. Ignored in other modes and on ArduPilot.
+    pub enter_offboard: bool,
     /// Hover-parameter writes (`feedforward` mode).
     pub feedforward: FeedforwardConfig,
     /// Throttle override (`rc` mode).
@@ -262,6 +269,7 @@ impl Default for ThrustConfig {
             min: 0.0,
             max: 0.9,
             slew_per_s: 3.0,
+            enter_offboard: false,
             feedforward: FeedforwardConfig::default(),
             rc: RcConfig::default(),
             pwm: PwmMap::default(),

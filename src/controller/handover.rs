@@ -18,7 +18,9 @@
 //! After a handover for a fault, once the fault has been clear for
 //! `safety.reengage_after_s`, socpilot puts the vehicle back into the
 //! guided mode (if it is still where socpilot put it) and engages again
-//! from the autopilot's own thrust.
+//! from the autopilot's own thrust. On PX4 only with
+//! `thrust.enter_offboard`, and once the pre-OFFBOARD stream PX4 needs has
+//! flowed (see `offboard`).
 
 use mavlink::dialects::common::{MavMessage, MavSeverity};
 
@@ -32,9 +34,9 @@ use crate::units::Seconds;
 
 /// How long to wait for the HEARTBEAT that confirms a mode change before
 /// asking again: ArduPilot and PX4 send HEARTBEAT at 1 Hz.
-const RETRY_AFTER_S: f64 = 1.2;
+pub(super) const RETRY_AFTER_S: f64 = 1.2;
 /// Requests before socpilot gives up and says so.
-const ATTEMPTS: u32 = 3;
+pub(super) const ATTEMPTS: u32 = 3;
 /// How often requests go out while the autopilot is not heard, s: the
 /// first one after the link comes back should not wait for a retry.
 const UNHEARD_RETRY_S: f64 = 0.25;
@@ -283,10 +285,20 @@ impl Controller {
     /// Whether socpilot may take the vehicle back into guided flight now:
     /// every rule that would let it engage holds, the hysteresis included.
     /// PX4 refuses OFFBOARD without a set-point stream already flowing, so
-    /// only ArduPilot is taken back.
+    /// it is taken back only with `thrust.enter_offboard` (socpilot asks
+    /// for OFFBOARD at all only then) and once the pre-OFFBOARD stream has
+    /// flowed for [`PRESTREAM_S`](super::offboard::PRESTREAM_S).
     fn may_reenter(&self, now: Seconds) -> bool {
         let pre = self.tracker.preconditions(now, None);
-        self.tracker.flavour() == Some(Flavour::ArduPilot)
+        let flavour_ok = match self.tracker.flavour() {
+            Some(Flavour::ArduPilot) => true,
+            Some(Flavour::Px4) => {
+                self.settings.config.thrust.enter_offboard
+                    && self.offboard.streamed_for(now) + 1e-9 >= super::offboard::PRESTREAM_S
+            }
+            _ => false,
+        };
+        flavour_ok
             && pre.armed
             && self.engagement_allowed
             && self.double_compensation.is_none()

@@ -19,11 +19,14 @@
 //!   it makes of the parameters it reads back.
 //! - `handover`: handing the vehicle back to a mode that flies itself on a
 //!   release in set-point mode, and taking it back once a fault has cleared.
+//! - `offboard`: PX4's set-point stream before OFFBOARD (which PX4 needs
+//!   to accept the switch) and socpilot's own request for it.
 //! - `over_range`: inputs at full scale, counted and said (rate-limited).
 
 pub mod authority;
 mod commands;
 mod handover;
+mod offboard;
 mod over_range;
 mod setup;
 mod spikes;
@@ -179,6 +182,8 @@ pub struct Controller {
     /// The autopilot's guided timeout (GUID_TIMEOUT / COM_OF_LOSS_T), s.
     guided_timeout_s: Option<f64>,
     handover: handover::Handover,
+    /// PX4's pre-OFFBOARD stream and socpilot's own OFFBOARD request.
+    offboard: offboard::Offboard,
     /// The last thrust set-point sent, and when.
     last_thrust: Option<(f64, Seconds)>,
     /// The thrust that hovers, as flown: the engaged commands low-passed,
@@ -242,6 +247,7 @@ impl Controller {
             mode_before_guided: None,
             guided_timeout_s: None,
             handover: handover::Handover::Idle,
+            offboard: offboard::Offboard::default(),
             last_thrust: None,
             hover_thrust: None,
             said_release_limit: false,
@@ -269,6 +275,12 @@ impl Controller {
 
     pub fn engagement(&self) -> Engagement {
         self.pipeline.engagement()
+    }
+
+    /// PX4 in set-point mode: whether the set-point stream PX4 needs
+    /// before it accepts OFFBOARD flows (see `offboard`).
+    pub fn prestreaming(&self) -> bool {
+        self.offboard.streaming()
     }
 
     /// Releases for a data, link or sensor fault in this armed period
@@ -610,6 +622,7 @@ impl Controller {
             }
         }
         if mode == ThrustMode::Setpoint {
+            self.drive_offboard(now, &inputs, out);
             self.drive_handover(now, out);
         }
         let releases = self.pipeline.reengagement().releases();

@@ -22,6 +22,9 @@ const MSG_BATTERY_STATUS: u32 = 147;
 const MSG_GLOBAL_POSITION_INT: u32 = 33;
 /// VFR_HUD's message id: the throttle to engage from.
 const MSG_VFR_HUD: u32 = 74;
+/// EXTENDED_SYS_STATE's message id: the land detector, which gates PX4's
+/// pre-OFFBOARD stream.
+const MSG_EXTENDED_SYS_STATE: u32 = 245;
 
 /// How often an unknown guided timeout is asked for again, s.
 const GUIDED_TIMEOUT_ASK_EVERY_S: f64 = 2.0;
@@ -87,8 +90,14 @@ impl Controller {
             );
         }
         if mode == ThrustMode::Setpoint {
-            // The altitude at 50 Hz for eq. 15, the throttle at 10 Hz.
-            for (id, ms) in [(MSG_GLOBAL_POSITION_INT, 20), (MSG_VFR_HUD, 100)] {
+            // The altitude at 50 Hz for eq. 15, the throttle at 10 Hz; on
+            // PX4 the land detector at 5 Hz (no set-point goes out on the
+            // ground).
+            let mut streams = vec![(MSG_GLOBAL_POSITION_INT, 20), (MSG_VFR_HUD, 100)];
+            if flavour == Flavour::Px4 {
+                streams.push((MSG_EXTENDED_SYS_STATE, 200));
+            }
+            for (id, ms) in streams {
                 let m = messages::set_message_interval(target, id, every(ms));
                 self.send(self.companion, m, out);
             }

@@ -37,14 +37,48 @@ pub const FORCE_ARM_DISARM_MAGIC: f32 = 21196.0;
 pub const PX4_OFFBOARD_CUSTOM_MODE: u32 = 6 << 16;
 /// PX4's ALTCTL (altitude control) mode as a HEARTBEAT custom mode.
 pub const PX4_ALTCTL_CUSTOM_MODE: u32 = 2 << 16;
+/// PX4's MANUAL mode.
+pub const PX4_MANUAL_CUSTOM_MODE: u32 = 1 << 16;
+/// PX4's POSCTL (position control) mode.
+pub const PX4_POSCTL_CUSTOM_MODE: u32 = 3 << 16;
+/// PX4's STABILIZED mode.
+pub const PX4_STABILIZED_CUSTOM_MODE: u32 = 7 << 16;
+/// PX4's AUTO.TAKEOFF (main mode 4, sub mode 2 in bits 24–31).
+pub const PX4_AUTO_TAKEOFF_CUSTOM_MODE: u32 = px4_auto_mode(2);
+/// PX4's AUTO.LOITER (hold).
+pub const PX4_AUTO_LOITER_CUSTOM_MODE: u32 = px4_auto_mode(3);
+/// PX4's AUTO.MISSION.
+pub const PX4_AUTO_MISSION_CUSTOM_MODE: u32 = px4_auto_mode(4);
+/// PX4's AUTO.RTL (return).
+pub const PX4_AUTO_RTL_CUSTOM_MODE: u32 = px4_auto_mode(5);
+/// PX4's AUTO.LAND.
+pub const PX4_AUTO_LAND_CUSTOM_MODE: u32 = px4_auto_mode(6);
 
-/// PX4's name for a HEARTBEAT custom mode's main mode.
+/// PX4's AUTO main mode with sub mode `sub`, as a HEARTBEAT custom mode.
+pub const fn px4_auto_mode(sub: u32) -> u32 {
+    ((sub & 0xff) << 24) | (4 << 16)
+}
+
+/// PX4's name for a HEARTBEAT custom mode: the main mode, and for AUTO
+/// the sub mode too (AUTO.LOITER).
 pub fn px4_mode_name(custom_mode: u32) -> String {
-    match (custom_mode >> 16) & 0xff {
+    let main = (custom_mode >> 16) & 0xff;
+    let sub = (custom_mode >> 24) & 0xff;
+    match main {
         1 => "MANUAL".into(),
         2 => "ALTCTL".into(),
         3 => "POSCTL".into(),
-        4 => "AUTO".into(),
+        4 => match sub {
+            1 => "AUTO.READY".into(),
+            2 => "AUTO.TAKEOFF".into(),
+            3 => "AUTO.LOITER".into(),
+            4 => "AUTO.MISSION".into(),
+            5 => "AUTO.RTL".into(),
+            6 => "AUTO.LAND".into(),
+            8 => "AUTO.FOLLOW_TARGET".into(),
+            9 => "AUTO.PRECLAND".into(),
+            _ => "AUTO".into(),
+        },
         5 => "ACRO".into(),
         6 => "OFFBOARD".into(),
         7 => "STABILIZED".into(),
@@ -908,6 +942,9 @@ mod tests {
         assert_eq!(px4_mode_name(PX4_OFFBOARD_CUSTOM_MODE), "OFFBOARD");
         assert_eq!(px4_mode_name(PX4_ALTCTL_CUSTOM_MODE), "ALTCTL");
         assert_eq!(px4_mode_name(42 << 16), "main mode 42");
+        assert_eq!(px4_mode_name(PX4_AUTO_LOITER_CUSTOM_MODE), "AUTO.LOITER");
+        assert_eq!(px4_mode_name(PX4_AUTO_TAKEOFF_CUSTOM_MODE), "AUTO.TAKEOFF");
+        assert_eq!(px4_mode_name(4 << 16), "AUTO");
     }
 
     #[test]

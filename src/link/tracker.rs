@@ -12,7 +12,8 @@ use std::collections::HashMap;
 
 use mavlink::MavHeader;
 use mavlink::dialects::common::{
-    COMMAND_ACK_DATA, MavAutopilot, MavMessage, MavModeFlag, MavParamType, MavType,
+    COMMAND_ACK_DATA, MavAutopilot, MavLandedState, MavMessage, MavModeFlag, MavParamType,
+    MavType,
 };
 
 use super::ids::{ComponentId, Identity, SystemId};
@@ -183,6 +184,8 @@ pub struct AutopilotTracker {
     reboots: u32,
     altitude: Option<AltitudeReading>,
     throttle: Option<(f64, Seconds)>,
+    /// EXTENDED_SYS_STATE's landed state (its land detector's verdict).
+    landed: Option<(MavLandedState, Seconds)>,
     yaw: Option<(f32, Seconds)>,
     power: Option<PowerReading>,
     params: HashMap<ParamId, ParamReading>,
@@ -204,6 +207,7 @@ impl AutopilotTracker {
             reboots: 0,
             altitude: None,
             throttle: None,
+            landed: None,
             yaw: None,
             power: None,
             params: HashMap::new(),
@@ -286,6 +290,7 @@ impl AutopilotTracker {
             MavMessage::VFR_HUD(v) => {
                 self.throttle = Some((f64::from(v.throttle.min(100)) / 100.0, now));
             }
+            MavMessage::EXTENDED_SYS_STATE(e) => self.landed = Some((e.landed_state, now)),
             MavMessage::ATTITUDE(a) if a.yaw.is_finite() => {
                 self.yaw = Some((a.yaw, now));
             }
@@ -359,6 +364,7 @@ impl AutopilotTracker {
                 self.param_count = None;
                 self.altitude = None;
                 self.throttle = None;
+                self.landed = None;
                 self.yaw = None;
                 self.power = None;
                 events.push(TrackerEvent::Rebooted);
@@ -405,6 +411,18 @@ impl AutopilotTracker {
         self.throttle
             .filter(|(_, at)| fresh(*at, now, max_age))
             .map(|(t, _)| t)
+    }
+
+    /// Whether the autopilot's land detector says the vehicle flies
+    /// (EXTENDED_SYS_STATE `landed_state` IN_AIR), from a report at most
+    /// `max_age` old and only while it is armed and alive; `false` when
+    /// unknown, so nothing that must not happen on the ground does.
+    pub fn in_air(&self, now: Seconds, max_age: Seconds) -> bool {
+        self.is_alive(now)
+            && self.armed
+            && self.landed.is_some_and(|(state, at)| {
+                state == MavLandedState::MAV_LANDED_STATE_IN_AIR && fresh(at, now, max_age)
+            })
     }
 
     /// The vehicle's heading (ATTITUDE.yaw, rad), if at most `max_age` old:
@@ -601,6 +619,29 @@ mod tests {
         );
         let p = t.preconditions(Seconds(21.0), Some(2));
         assert!(p.autopilot_alive && !p.armed && p.mode_ok);
+    }
+
+    /// Airborne only from a fresh IN_AIR while armed; unknown is not.
+    #[test]
+    fn in_air_needs_a_fresh_land_detector_report_while_armed() {
+        use mavlink::dialects::common::{EXTENDED_SYS_STATE_DATA, MavVtolState};
+        let state = |landed_state| {
+            MavMessage::EXTENDED_SYS_STATE(EXTENDED_SYS_STATE_DATA {
+                vtol_state: MavVtolState::MAV_VTOL_STATE_UNDEFINED,
+                landed_state,
+            })
+        };
+        let mut t = tracker();
+        feed(&mut t, 0.0, AP, heartbeat(true, 0));
+        assert!(!t.in_air(Seconds(0.0), Seconds(1.0)), "nothing heard");
+        feed(&mut t, 0.1, AP, state(MavLandedState::MAV_LANDED_STATE_ON_GROUND));
+        assert!(!t.in_air(Seconds(0.1), Seconds(1.0)));
+        feed(&mut t, 0.2, AP, state(MavLandedState::MAV_LANDED_STATE_IN_AIR));
+        assert!(t.in_air(Seconds(1.2), Seconds(1.0)));
+        assert!(!t.in_air(Seconds(1.3), Seconds(1.0)), "too old");
+        feed(&mut t, 1.4, AP, state(MavLandedState::MAV_LANDED_STATE_IN_AIR));
+        feed(&mut t, 1.5, AP, heartbeat(false, 0));
+        assert!(!t.in_air(Seconds(1.5), Seconds(1.0)), "disarmed");
     }
 
     #[test]

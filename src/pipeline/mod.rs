@@ -314,6 +314,19 @@ impl Pipeline {
         }
     }
 
+    /// What would keep the output from engaging at a tick with `inputs`
+    /// now (every safety rule and the re-engagement hysteresis), without
+    /// ticking; `None` if it would engage. PX4's pre-OFFBOARD stream asks
+    /// this with the mode taken as right.
+    pub fn engage_blocker(&self, inputs: &TickInputs) -> Option<ReleaseReason> {
+        self.hold_reason(inputs)
+            .or_else(|| match self.reengage.gate(inputs.now) {
+                Gate::Open => None,
+                Gate::Settling { .. } => Some(ReleaseReason::Settling),
+                Gate::Exhausted { .. } => Some(ReleaseReason::ReleaseLimit),
+            })
+    }
+
     /// The first safety rule that fails, if any.
     fn hold_reason(&self, inputs: &TickInputs) -> Option<ReleaseReason> {
         let p = inputs.preconditions;

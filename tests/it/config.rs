@@ -78,6 +78,11 @@ fn broken_configs_name_their_key() {
         ),
         ("[thrust]\nmode = \"turbo\"\n", "thrust.mode"),
         ("[thrust]\nrate_hz = 0.0\n", "thrust.rate_hz"),
+        (
+            "[thrust]\nenter_offboard = \"yes\"\n",
+            "thrust.enter_offboard",
+        ),
+        ("[thrust]\nenter_ofboard = true\n", "thrust.enter_ofboard"),
         ("[thrust.rc]\nchannel = 0\n", "thrust.rc.channel"),
         (
             "[thrust.pwm]\nmin_ms = 1.9\nmax_ms = 1.1\n",
@@ -160,4 +165,17 @@ fn profile_file_is_resolved_relative_to_the_config_and_checked() {
         msg.contains("mine.toml") && msg.contains("cannot read"),
         "{msg}"
     );
+}
+
+/// `thrust.enter_offboard` is off unless set, and read when set.
+#[test]
+fn enter_offboard_defaults_off_and_is_read() {
+    let none = Config::from_toml("[thrust]\nmode = \"setpoint\"\n", Path::new("t.toml")).unwrap();
+    assert!(!none.config.thrust.enter_offboard);
+    let on = Config::from_toml(
+        "[thrust]\nmode = \"setpoint\"\nenter_offboard = true\n",
+        Path::new("t.toml"),
+    )
+    .unwrap();
+    assert!(on.config.thrust.enter_offboard);
 }
