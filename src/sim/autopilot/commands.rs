@@ -35,6 +35,7 @@ impl AutopilotError {
     fn result(&self) -> MavResult {
         match self {
             Self::BadCommand(_) => MavResult::MAV_RESULT_DENIED,
+            Self::TemporarilyRejected(_) => MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
             _ => MavResult::MAV_RESULT_FAILED,
         }
     }
@@ -67,7 +68,11 @@ impl AutopilotCore {
                     .base_mode
                     .contains(MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)
                 {
-                    self.set_custom_mode(now, m.custom_mode)
+                    if self.px4.is_some() {
+                        self.set_px4_mode(Seconds(now), m.custom_mode)
+                    } else {
+                        self.set_custom_mode(now, m.custom_mode)
+                    }
                 } else {
                     Err(AutopilotError::BadCommand("SET_MODE without a custom mode"))
                 };
@@ -80,6 +85,10 @@ impl AutopilotCore {
             MavMessage::PARAM_SET(s) => self.param_set(s),
             MavMessage::SET_ATTITUDE_TARGET(t) => {
                 self.handle_attitude_target(now, sender, t.type_mask, t.thrust);
+                Vec::new()
+            }
+            MavMessage::BATTERY_STATUS(b) => {
+                self.px4_battery_status(now, sender, b);
                 Vec::new()
             }
             MavMessage::RC_CHANNELS_OVERRIDE(o) => {
@@ -116,6 +125,12 @@ impl AutopilotCore {
                     ))
                 } else if !(c.param2.is_finite() && c.param2 >= 0.0) {
                     Err(AutopilotError::BadCommand("custom mode not a number"))
+                } else if self.px4.is_some() {
+                    // PX4: main mode in param2, sub mode in param3.
+                    match super::px4::custom_mode_of(c.param2, c.param3) {
+                        Some(m) => self.set_px4_mode(Seconds(now), m),
+                        None => Err(AutopilotError::BadCommand("main or sub mode not a byte")),
+                    }
                 } else {
                     self.set_custom_mode(now, c.param2 as u32)
                 }
@@ -175,6 +190,10 @@ impl AutopilotCore {
             .contains(AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE)
             || mask.contains(AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_THRUST_BODY_SET)
             || !thrust.is_finite();
+        if self.px4.is_some() && !unusable {
+            self.px4_attitude_target(now, sender, f64::from(thrust));
+            return;
+        }
         if !self.mode.is_guided() || !from_ok || unusable {
             tracing::trace!(mode = %self.mode, %sender, "SET_ATTITUDE_TARGET ignored");
             return;

@@ -43,8 +43,11 @@ impl AutopilotCore {
             .step(dt, self.sensors.battery_v, self.sensors.battery_a);
         self.pos.begin_step();
 
-        // Expire set-points and overrides.
+        // PX4's offboard loss, take-off end, landing, battery failsafe.
+        self.px4_step(now);
+        // Expire set-points and overrides (PX4 has no GUID_TIMEOUT).
         if let Some((_, at)) = self.guided
+            && self.px4.is_none()
             && now - at > self.params.guid_timeout_s
         {
             tracing::debug!("guided set-point timed out: holding altitude");
@@ -69,9 +72,10 @@ impl AutopilotCore {
                     None => (self.pilot_throttle, ThrottleSource::Pilot),
                 },
                 CopterMode::AltHold => {
-                    let input = match self.rc_override_active(now) {
-                        Some(stick) => LoopInput::ClimbRate(self.stick_climb_rate(stick)),
-                        None => LoopInput::Altitude,
+                    let input = match (self.px4_descent(), self.rc_override_active(now)) {
+                        (Some(descent), _) => LoopInput::ClimbRate(descent),
+                        (None, Some(stick)) => LoopInput::ClimbRate(self.stick_climb_rate(stick)),
+                        (None, None) => LoopInput::Altitude,
                     };
                     (self.own_loop(input, dt), ThrottleSource::OwnLoop)
                 }

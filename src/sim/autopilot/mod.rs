@@ -58,6 +58,7 @@ mod params;
 mod pid;
 mod poscontrol;
 mod power_module;
+mod px4;
 mod shaping;
 mod telemetry;
 #[cfg(test)]
@@ -73,6 +74,9 @@ pub use modes::{LANDED_ALTITUDE_M, LANDED_CLIMB_MPS};
 pub use motors::{BATTERY_FILTER_HZ, HOVER_LEARN_TC_S, HOVER_RANGE, POSCONTROL_THROTTLE_CUTOFF_HZ};
 pub use params::{AP_MODEL_ARDUCOPTER, AP_MODEL_CLASSIC, AutopilotParams};
 pub use power_module::PowerModuleModel;
+pub use px4::{
+    ExternalBattery, Firmware, WARNING_CRITICAL, WARNING_EMERGENCY, WARNING_LOW, WARNING_NONE,
+};
 
 use battery::Battery;
 use commands::GuidedSetpoint;
@@ -127,6 +131,10 @@ pub enum AutopilotError {
     UnknownMode(u32),
     #[error("{0}")]
     BadCommand(&'static str),
+    /// Refused for now (PX4: OFFBOARD without set-points, arming on a
+    /// low battery).
+    #[error("{0}")]
+    TemporarilyRejected(&'static str),
     #[error("message {0} cannot be streamed")]
     UnknownStream(u32),
 }
@@ -163,6 +171,8 @@ pub struct AutopilotConfig {
     pub home_amsl_m: f64,
     /// How its battery readings are made and sent.
     pub power_module: PowerModuleModel,
+    /// The flight stack it shows on the wire. Default ArduCopter.
+    pub firmware: Firmware,
 }
 
 impl Default for AutopilotConfig {
@@ -173,6 +183,7 @@ impl Default for AutopilotConfig {
             params: AutopilotParams::default(),
             home_amsl_m: 100.0,
             power_module: PowerModuleModel::default(),
+            firmware: Firmware::default(),
         }
     }
 }
@@ -203,6 +214,8 @@ pub struct AutopilotStatus {
     /// The thrust gain of the sag compensations (1 when off): 1 / lift_max
     /// of MOT_BAT_VOLT_MAX times the PX4-style scale.
     pub compensation_gain: f64,
+    /// The PX4 flavour's custom mode (None on ArduCopter).
+    pub px4_mode: Option<u32>,
 }
 
 /// The fake autopilot.
@@ -238,6 +251,8 @@ pub struct AutopilotCore {
     gain: f64,
     source: ThrottleSource,
     streams: Vec<Stream>,
+    /// The PX4 flavour's state (None on ArduCopter).
+    px4: Option<px4::Px4State>,
 }
 
 impl AutopilotCore {
@@ -247,6 +262,7 @@ impl AutopilotCore {
         let params = config.params.clone();
         let power_module = PowerModule::new(config.power_module);
         let pos = PosControlU::new(&params);
+        let firmware = config.firmware;
         Self {
             config,
             params,
@@ -268,7 +284,8 @@ impl AutopilotCore {
             throttle: 0.0,
             gain: 1.0,
             source: ThrottleSource::Disarmed,
-            streams: Stream::defaults(),
+            streams: Stream::defaults(firmware),
+            px4: (firmware == Firmware::Px4).then(px4::Px4State::new),
         }
     }
 
@@ -387,6 +404,7 @@ impl AutopilotCore {
             hover_thrust: self.params.mot_thst_hover,
             soc_pct: self.soc_pct(),
             compensation_gain: self.gain,
+            px4_mode: self.px4_mode(),
         }
     }
 

@@ -16,6 +16,7 @@ impl AutopilotCore {
     pub fn arm(&mut self, now: Seconds) -> Result<(), AutopilotError> {
         self.clock(now);
         if !self.armed {
+            self.px4_may_arm()?;
             self.armed = true;
             self.integral = 0.0;
             self.target_m = self.sensors.altitude_m;
@@ -69,7 +70,7 @@ impl AutopilotCore {
         Ok(())
     }
 
-    fn flying(&self) -> bool {
+    pub(super) fn flying(&self) -> bool {
         self.sensors.altitude_m > LANDED_ALTITUDE_M
             || self.sensors.climb_rate_mps.abs() > LANDED_CLIMB_MPS
     }

@@ -126,6 +126,32 @@ pub struct AutopilotParams {
     /// PSC_JERK_Z: jerk limit of the vertical input shaping, m/s³.
     /// Default 5.
     pub psc_jerk_z: f64,
+    /// COM_OF_LOSS_T (PX4): OFFBOARD needs a set-point younger than this
+    /// to be entered, and leaves on COM_OBL_RC_ACT when none is, s.
+    /// Default 1 (PX4's).
+    pub com_of_loss_t_s: f64,
+    /// COM_OBL_RC_ACT (PX4): where a lost offboard stream goes: 0 POSCTL
+    /// (default), 1 ALTCTL, 2 STABILIZED, 3 AUTO.RTL, 4 AUTO.LAND, 5
+    /// AUTO.LOITER, 6 terminate, 7 disarm.
+    pub com_obl_rc_act: u8,
+    /// BAT1_SOURCE (PX4): 0 its power module (default), 1 external
+    /// (MAVLink BATTERY_STATUS from a companion), 2 ESCs (not modelled:
+    /// as 0).
+    pub bat1_source: u8,
+    /// BAT_LOW_THR (PX4): remaining fraction below which the battery is
+    /// low. Default 0.15.
+    pub bat_low_thr: f64,
+    /// BAT_CRIT_THR (PX4): critical. Default 0.07.
+    pub bat_crit_thr: f64,
+    /// BAT_EMERGEN_THR (PX4): emergency. Default 0.05.
+    pub bat_emergen_thr: f64,
+    /// COM_LOW_BAT_ACT (PX4): 0 warn (default), 1 return, 2 land, 3 return
+    /// at critical and land at emergency.
+    pub com_low_bat_act: u8,
+    /// MIS_TAKEOFF_ALT (PX4): AUTO.TAKEOFF's altitude, m. Default 2.5.
+    pub mis_takeoff_alt_m: f64,
+    /// MPC_LAND_SPEED (PX4): AUTO.LAND's descent rate, m/s. Default 0.7.
+    pub mpc_land_speed_mps: f64,
     /// SIM_ALT_P: altitude loop, thrust per metre. Default 0.12.
     pub alt_p: f64,
     /// SIM_ALT_I: thrust per metre·second. Default 0.03.
@@ -181,6 +207,15 @@ impl Default for AutopilotParams {
             psc_accz_flte: 20.0,
             psc_accz_fltd: 0.0,
             psc_jerk_z: 5.0,
+            com_of_loss_t_s: 1.0,
+            com_obl_rc_act: 0,
+            bat1_source: 0,
+            bat_low_thr: 0.15,
+            bat_crit_thr: 0.07,
+            bat_emergen_thr: 0.05,
+            com_low_bat_act: 0,
+            mis_takeoff_alt_m: 2.5,
+            mpc_land_speed_mps: 0.7,
             alt_p: 0.12,
             alt_i: 0.03,
             alt_d: 0.08,
@@ -328,6 +363,15 @@ const PARAMS: &[ParamSpec] = &[
     param!(ParamId::known("PSC_ACCZ_FLTE"), REAL, (0.0, 100.0), psc_accz_flte),
     param!(ParamId::known("PSC_ACCZ_FLTD"), REAL, (0.0, 100.0), psc_accz_fltd),
     param!(ParamId::known("PSC_JERK_Z"), REAL, (1.0, 50.0), psc_jerk_z),
+    param!(params::COM_OF_LOSS_T, REAL, (0.0, 60.0), com_of_loss_t_s),
+    param!(ParamId::known("COM_OBL_RC_ACT"), INT32, (0.0, 7.0), com_obl_rc_act as u8),
+    param!(ParamId::known("BAT1_SOURCE"), INT32, (0.0, 2.0), bat1_source as u8),
+    param!(ParamId::known("BAT_LOW_THR"), REAL, (0.12, 0.5), bat_low_thr),
+    param!(ParamId::known("BAT_CRIT_THR"), REAL, (0.05, 0.25), bat_crit_thr),
+    param!(ParamId::known("BAT_EMERGEN_THR"), REAL, (0.03, 0.1), bat_emergen_thr),
+    param!(ParamId::known("COM_LOW_BAT_ACT"), INT32, (0.0, 3.0), com_low_bat_act as u8),
+    param!(ParamId::known("MIS_TAKEOFF_ALT"), REAL, (0.0, 80.0), mis_takeoff_alt_m),
+    param!(ParamId::known("MPC_LAND_SPEED"), REAL, (0.6, 3.0), mpc_land_speed_mps),
 ];
 
 impl AutopilotParams {

@@ -3,14 +3,16 @@
 //! built from its state.
 
 use mavlink::dialects::common::{
-    ALTITUDE_DATA, ATTITUDE_DATA, BATTERY_STATUS_DATA, GLOBAL_POSITION_INT_DATA, HEARTBEAT_DATA,
-    MESSAGE_INTERVAL_DATA, MavAutopilot, MavBatteryChargeState, MavBatteryFault,
-    MavBatteryFunction, MavBatteryMode, MavBatteryType, MavMessage, MavModeFlag, MavState,
-    MavSysStatusSensor, MavSysStatusSensorExtended, MavType, SYS_STATUS_DATA, VFR_HUD_DATA,
+    ALTITUDE_DATA, ATTITUDE_DATA, BATTERY_STATUS_DATA, EXTENDED_SYS_STATE_DATA,
+    GLOBAL_POSITION_INT_DATA, HEARTBEAT_DATA, MESSAGE_INTERVAL_DATA, MavAutopilot,
+    MavBatteryChargeState, MavBatteryFault, MavBatteryFunction, MavBatteryMode, MavBatteryType,
+    MavLandedState, MavMessage, MavModeFlag, MavState, MavSysStatusSensor,
+    MavSysStatusSensorExtended, MavType, MavVtolState, SYS_STATUS_DATA, VFR_HUD_DATA,
 };
 
+use super::px4::Firmware;
 use super::{AutopilotCore, AutopilotError};
-use crate::link::messages::{MAVLINK_VERSION, MessageInterval};
+use crate::link::messages::{self as msgs, MAVLINK_VERSION, MessageInterval};
 use crate::units::Seconds;
 
 /// A telemetry stream.
@@ -31,9 +33,12 @@ pub(super) const MSG_GLOBAL_POSITION_INT: u32 = 33;
 pub(super) const MSG_VFR_HUD: u32 = 74;
 pub(super) const MSG_ALTITUDE: u32 = 141;
 pub(super) const MSG_BATTERY_STATUS: u32 = 147;
+pub(super) const MSG_EXTENDED_SYS_STATE: u32 = 245;
 
 /// Streams and their default intervals (s; None = off until asked for).
-const STREAMS: [(u32, Option<f64>); 7] = [
+/// EXTENDED_SYS_STATE is on at 5 Hz on the PX4 flavour (its onboard
+/// link's rate).
+const STREAMS: [(u32, Option<f64>); 8] = [
     (MSG_HEARTBEAT, Some(1.0)),
     (MSG_SYS_STATUS, Some(1.0)),
     (MSG_BATTERY_STATUS, Some(1.0)),
@@ -41,18 +46,26 @@ const STREAMS: [(u32, Option<f64>); 7] = [
     (MSG_VFR_HUD, Some(0.25)),
     (MSG_ALTITUDE, None),
     (MSG_ATTITUDE, None),
+    (MSG_EXTENDED_SYS_STATE, None),
 ];
 
 impl Stream {
-    /// Every stream at its default interval, due at the next call.
-    pub(super) fn defaults() -> Vec<Self> {
+    /// Every stream at its default interval on `firmware`, due at the
+    /// next call.
+    pub(super) fn defaults(firmware: Firmware) -> Vec<Self> {
         STREAMS
             .iter()
-            .map(|&(message_id, default)| Stream {
-                message_id,
-                default,
-                interval: default,
-                next_due: None,
+            .map(|&(message_id, default)| {
+                let default = match (message_id, firmware) {
+                    (MSG_EXTENDED_SYS_STATE, Firmware::Px4) => Some(0.2),
+                    _ => default,
+                };
+                Stream {
+                    message_id,
+                    default,
+                    interval: default,
+                    next_due: None,
+                }
             })
             .collect()
     }
@@ -93,6 +106,18 @@ impl AutopilotCore {
                 });
             }
         }
+        // PX4 sends an external battery's BATTERY_STATUS only when a new
+        // reading came.
+        if let Some(px4) = self.px4.as_mut()
+            && self.params.bat1_source == 1
+            && due.contains(&MSG_BATTERY_STATUS)
+        {
+            if px4.external_unsent {
+                px4.external_unsent = false;
+            } else {
+                due.retain(|&id| id != MSG_BATTERY_STATUS);
+            }
+        }
         due.into_iter()
             .filter_map(|id| self.build(id, now))
             .collect()
@@ -106,6 +131,21 @@ impl AutopilotCore {
             .power_module
             .reading()
             .unwrap_or((s.battery_v, s.battery_a));
+        let external = self.px4.is_some() && self.params.bat1_source == 1;
+        // SYS_STATUS's battery: PX4's external battery when it is the one.
+        let (sys_mv, sys_ca, sys_remaining) = match (external, self.external_battery()) {
+            (true, Some(e)) => (
+                (e.voltage_v * 1000.0).clamp(0.0, 65535.0) as u16,
+                (e.current_a * 100.0) as i16,
+                (e.remaining * 100.0).round() as i8,
+            ),
+            (true, None) => (u16::MAX, -1, -1),
+            (false, _) => (
+                millivolts(pm_v),
+                centiamps(pm_a),
+                self.soc_pct().round() as i8,
+            ),
+        };
         Some(match id {
             MSG_HEARTBEAT => MavMessage::HEARTBEAT(self.heartbeat()),
             MSG_SYS_STATUS => {
@@ -124,19 +164,22 @@ impl AutopilotCore {
                     onboard_control_sensors_enabled: sensors,
                     onboard_control_sensors_health: sensors,
                     load: 250,
-                    voltage_battery: millivolts(pm_v),
-                    current_battery: centiamps(pm_a),
+                    voltage_battery: sys_mv,
+                    current_battery: sys_ca,
                     drop_rate_comm: 0,
                     errors_comm: 0,
                     errors_count1: 0,
                     errors_count2: 0,
                     errors_count3: 0,
                     errors_count4: 0,
-                    battery_remaining: self.soc_pct().round() as i8,
+                    battery_remaining: sys_remaining,
                     onboard_control_sensors_present_extended: MavSysStatusSensorExtended::empty(),
                     onboard_control_sensors_enabled_extended: MavSysStatusSensorExtended::empty(),
                     onboard_control_sensors_health_extended: MavSysStatusSensorExtended::empty(),
                 })
+            }
+            MSG_BATTERY_STATUS if external => {
+                MavMessage::BATTERY_STATUS(self.px4_external_battery_status()?)
             }
             MSG_BATTERY_STATUS => {
                 let mut voltages = [u16::MAX; 10];
@@ -175,7 +218,20 @@ impl AutopilotCore {
                 alt: alt_amsl as f32,
                 climb: s.climb_rate_mps as f32,
                 heading: 0,
-                throttle: (self.throttle * 100.0).round() as u16,
+                // PX4 truncates 100 × the thrust to an integer.
+                throttle: if self.px4.is_some() {
+                    (self.throttle * 100.0).clamp(0.0, 100.0) as u16
+                } else {
+                    (self.throttle * 100.0).round() as u16
+                },
+            }),
+            MSG_EXTENDED_SYS_STATE => MavMessage::EXTENDED_SYS_STATE(EXTENDED_SYS_STATE_DATA {
+                vtol_state: MavVtolState::MAV_VTOL_STATE_MC,
+                landed_state: if self.armed && self.flying() {
+                    MavLandedState::MAV_LANDED_STATE_IN_AIR
+                } else {
+                    MavLandedState::MAV_LANDED_STATE_ON_GROUND
+                },
             }),
             MSG_ALTITUDE => MavMessage::ALTITUDE(ALTITUDE_DATA {
                 time_usec: ((now - self.boot.unwrap_or(now)).max(0.0) * 1e6).round() as u64,
@@ -204,16 +260,26 @@ impl AutopilotCore {
         let mut base_mode = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
             | MavModeFlag::MAV_MODE_FLAG_STABILIZE_ENABLED
             | MavModeFlag::MAV_MODE_FLAG_MANUAL_INPUT_ENABLED;
-        if self.mode.is_guided() {
+        let (custom_mode, autopilot) = match self.px4_mode() {
+            Some(m) => (m, MavAutopilot::MAV_AUTOPILOT_PX4),
+            None => (
+                self.mode.custom_mode(),
+                MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
+            ),
+        };
+        let px4_auto = self.px4_mode().is_some_and(|m| {
+            m == msgs::PX4_OFFBOARD_CUSTOM_MODE || (m >> 16) & 0xff == 4
+        });
+        if self.mode.is_guided() || px4_auto {
             base_mode |= MavModeFlag::MAV_MODE_FLAG_GUIDED_ENABLED;
         }
         if self.armed {
             base_mode |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
         }
         HEARTBEAT_DATA {
-            custom_mode: self.mode.custom_mode(),
+            custom_mode,
             mavtype: MavType::MAV_TYPE_HEXAROTOR,
-            autopilot: MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
+            autopilot,
             base_mode,
             system_status: if self.armed {
                 MavState::MAV_STATE_ACTIVE

@@ -39,6 +39,20 @@ impl Rig {
         )
     }
 
+    /// The PX4 flavour with `params`, on the hexarotor point mass.
+    pub(super) fn px4(params: AutopilotParams) -> Self {
+        Self {
+            core: AutopilotCore::new(AutopilotConfig {
+                params,
+                firmware: super::Firmware::Px4,
+                ..AutopilotConfig::default()
+            }),
+            plant: PointMass::hexarotor(),
+            t: 0.0,
+            throttle: 0.0,
+        }
+    }
+
     pub(super) fn flying(params: AutopilotParams, plant: PointMass) -> Self {
         Self {
             core: AutopilotCore::new(AutopilotConfig {
