@@ -13,10 +13,12 @@
 //! whenever the pilot switches, PX4 first flies the thrust it was already
 //! flying, and the pipeline engages from it. The stream stops on the
 //! ground, on disarm, whenever a rule fails (stale data, MC_BAT_SCALE_EN,
-//! a too-long COM_OF_LOSS_T, the release hysteresis and limit), and
-//! while a handover switches the vehicle away from OFFBOARD; PX4's own
-//! COM_OF_LOSS_T fallback then covers a DO_SET_MODE that does not get
-//! through.
+//! a too-long COM_OF_LOSS_T, the release hysteresis and limit), while a
+//! handover switches the vehicle away from OFFBOARD, and on every release
+//! for `safety.reengage_after_s` (the pilot's own mode change too: PX4
+//! sees the offboard signal go, and the pilot may select OFFBOARD again
+//! once it is back). PX4's own COM_OF_LOSS_T fallback thus covers a
+//! DO_SET_MODE that does not get through.
 //!
 //! With `thrust.enter_offboard` socpilot also asks for OFFBOARD itself,
 //! once per armed period, after [`PRESTREAM_S`] of the stream and only
@@ -78,6 +80,10 @@ pub(super) struct Offboard {
     /// "OFFBOARD ready" was said in this armed period.
     said_ready: bool,
     request: Request,
+    /// The override was engaged at the last tick.
+    was_engaged: bool,
+    /// No stream before this: a release happened.
+    paused_until: Option<Seconds>,
 }
 
 impl Offboard {
@@ -119,9 +125,15 @@ impl Controller {
             self.offboard.request = Request::Done;
         }
         let engaged = matches!(self.pipeline.engagement(), Engagement::Engaged);
+        if self.offboard.was_engaged && !engaged {
+            let pause = self.settings.config.safety.reengage_after_s;
+            self.offboard.paused_until = Some(Seconds(now.0 + pause));
+        }
+        self.offboard.was_engaged = engaged;
         let throttle = self.tracker.throttle(now, THROTTLE_MAX_AGE);
         let stream = !engaged
             && !in_offboard
+            && self.offboard.paused_until.is_none_or(|t| now.0 >= t.0)
             && self.tracker.in_air(now, IN_AIR_MAX_AGE)
             && throttle.is_some()
             && self.prestream_blocker(inputs).is_none();

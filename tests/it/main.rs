@@ -32,6 +32,7 @@ mod monitor;
 mod power_module;
 mod probe;
 mod profiles_new;
+mod px4;
 mod real_accuracy;
 mod replay;
 mod sampler;
