@@ -12,8 +12,7 @@ use std::collections::HashMap;
 
 use mavlink::MavHeader;
 use mavlink::dialects::common::{
-    COMMAND_ACK_DATA, MavAutopilot, MavLandedState, MavMessage, MavModeFlag, MavParamType,
-    MavType,
+    COMMAND_ACK_DATA, MavAutopilot, MavLandedState, MavMessage, MavModeFlag, MavParamType, MavType,
 };
 
 use super::ids::{ComponentId, Identity, SystemId};
@@ -634,12 +633,27 @@ mod tests {
         let mut t = tracker();
         feed(&mut t, 0.0, AP, heartbeat(true, 0));
         assert!(!t.in_air(Seconds(0.0), Seconds(1.0)), "nothing heard");
-        feed(&mut t, 0.1, AP, state(MavLandedState::MAV_LANDED_STATE_ON_GROUND));
+        feed(
+            &mut t,
+            0.1,
+            AP,
+            state(MavLandedState::MAV_LANDED_STATE_ON_GROUND),
+        );
         assert!(!t.in_air(Seconds(0.1), Seconds(1.0)));
-        feed(&mut t, 0.2, AP, state(MavLandedState::MAV_LANDED_STATE_IN_AIR));
+        feed(
+            &mut t,
+            0.2,
+            AP,
+            state(MavLandedState::MAV_LANDED_STATE_IN_AIR),
+        );
         assert!(t.in_air(Seconds(1.2), Seconds(1.0)));
         assert!(!t.in_air(Seconds(1.3), Seconds(1.0)), "too old");
-        feed(&mut t, 1.4, AP, state(MavLandedState::MAV_LANDED_STATE_IN_AIR));
+        feed(
+            &mut t,
+            1.4,
+            AP,
+            state(MavLandedState::MAV_LANDED_STATE_IN_AIR),
+        );
         feed(&mut t, 1.5, AP, heartbeat(false, 0));
         assert!(!t.in_air(Seconds(1.5), Seconds(1.0)), "disarmed");
     }

@@ -14,9 +14,8 @@ use mavlink::dialects::common::{MavCmd, MavMessage, MavResult};
 use socpilot::control::ThrustMode;
 use socpilot::link::ids::{ComponentId, Identity, SystemId};
 use socpilot::link::messages::{
-    self as msgs, PX4_AUTO_LAND_CUSTOM_MODE, PX4_AUTO_LOITER_CUSTOM_MODE,
-    PX4_AUTO_RTL_CUSTOM_MODE, PX4_AUTO_TAKEOFF_CUSTOM_MODE, PX4_OFFBOARD_CUSTOM_MODE,
-    PX4_POSCTL_CUSTOM_MODE,
+    self as msgs, PX4_AUTO_LAND_CUSTOM_MODE, PX4_AUTO_LOITER_CUSTOM_MODE, PX4_AUTO_RTL_CUSTOM_MODE,
+    PX4_AUTO_TAKEOFF_CUSTOM_MODE, PX4_OFFBOARD_CUSTOM_MODE, PX4_POSCTL_CUSTOM_MODE,
 };
 use socpilot::sim::autopilot::{
     AutopilotConfig, AutopilotCore, AutopilotParams, AutopilotStatus, Firmware, ThrottleSource,
@@ -56,7 +55,11 @@ impl Rig {
         }
     }
 
-    fn daemon(&self, mode: ThrustMode, f: impl FnOnce(&mut socpilot::config::Settings)) -> support::Daemon {
+    fn daemon(
+        &self,
+        mode: ThrustMode,
+        f: impl FnOnce(&mut socpilot::config::Settings),
+    ) -> support::Daemon {
         let mut s = support::settings(mode, vec![self.ap.endpoint(), self.gcs.endpoint()]);
         f(&mut s);
         support::start_daemon(&self.runtime, s)
@@ -127,10 +130,9 @@ impl Rig {
 
     /// A SET_ATTITUDE_TARGET from socpilot within `within`.
     fn setpoint_within(&self, within: Duration) -> Option<f32> {
-        match self
-            .gcs
-            .wait_for(within, |_, m| matches!(m, MavMessage::SET_ATTITUDE_TARGET(_)))
-        {
+        match self.gcs.wait_for(within, |_, m| {
+            matches!(m, MavMessage::SET_ATTITUDE_TARGET(_))
+        }) {
             Some((_, MavMessage::SET_ATTITUDE_TARGET(t))) => Some(t.thrust),
             _ => None,
         }
@@ -227,7 +229,11 @@ fn the_pilot_switches_a_px4_into_offboard_and_back() {
         matches!(m, MavMessage::SET_ATTITUDE_TARGET(_))
             || matches!(m, MavMessage::COMMAND_LONG(c) if c.command == MavCmd::MAV_CMD_DO_SET_MODE)
     });
-    assert!(late.is_none(), "{late:?} {:?} after the release", released.elapsed());
+    assert!(
+        late.is_none(),
+        "{late:?} {:?} after the release",
+        released.elapsed()
+    );
     assert_eq!(rig.status().px4_mode, Some(PX4_POSCTL_CUSTOM_MODE));
 
     // Back after the pause: the pilot may select OFFBOARD again.
@@ -261,7 +267,10 @@ impl Rig {
     fn wait_for_external_battery(&self) {
         let deadline = Instant::now() + DEADLINE;
         while self.on_core(|c, _| c.external_battery().is_none_or(|e| e.remaining < 0.0)) {
-            assert!(Instant::now() < deadline, "socpilot's BATTERY_STATUS never came");
+            assert!(
+                Instant::now() < deadline,
+                "socpilot's BATTERY_STATUS never came"
+            );
             self.fly(0.1);
         }
     }
@@ -326,7 +335,9 @@ fn mc_bat_scale_en_refuses_the_override_and_the_stream() {
 #[test]
 fn enter_offboard_requests_it_once_per_flight() {
     let rig = Rig::new(|_| {});
-    let daemon = rig.daemon(ThrustMode::Setpoint, |s| s.config.thrust.enter_offboard = true);
+    let daemon = rig.daemon(ThrustMode::Setpoint, |s| {
+        s.config.thrust.enter_offboard = true
+    });
     rig.wait_for_external_battery();
     rig.on_core(|c, now| {
         c.arm(now).expect("arms");
@@ -351,9 +362,10 @@ fn enter_offboard_requests_it_once_per_flight() {
     assert!(rig.heard(Duration::from_secs(3), "override off"));
     // The stream comes back after the pause; no request with it.
     assert!(rig.setpoint_within(Duration::from_secs(6)).is_some());
-    let asked = rig.gcs.wait_for(Duration::from_secs(2), |_, m| {
-        matches!(m, MavMessage::COMMAND_LONG(c) if c.command == MavCmd::MAV_CMD_DO_SET_MODE)
-    });
+    let asked = rig.gcs.wait_for(
+        Duration::from_secs(2),
+        |_, m| matches!(m, MavMessage::COMMAND_LONG(c) if c.command == MavCmd::MAV_CMD_DO_SET_MODE),
+    );
     assert!(asked.is_none(), "asked again: {asked:?}");
     assert_eq!(rig.status().px4_mode, Some(PX4_POSCTL_CUSTOM_MODE));
     daemon.stop(&rig.runtime);
@@ -435,10 +447,15 @@ fn px4_battery_failsafes_act_on_socpilots_soc() {
     assert_eq!(e.warning, socpilot::sim::autopilot::WARNING_NONE);
     // Flying, socpilot's SOC falls below BAT_CRIT_THR (7 %): PX4 returns.
     core.arm(Seconds(0.0)).unwrap();
-    core.set_px4_mode(Seconds(0.0), PX4_AUTO_TAKEOFF_CUSTOM_MODE).unwrap();
+    core.set_px4_mode(Seconds(0.0), PX4_AUTO_TAKEOFF_CUSTOM_MODE)
+        .unwrap();
     fly(&mut core, 20.0, &ok);
     assert_eq!(core.px4_mode(), Some(PX4_AUTO_LOITER_CUSTOM_MODE));
-    fly(&mut core, 2.0, &socpilot_says(&estimate(6.4), DataHealth::Fresh));
+    fly(
+        &mut core,
+        2.0,
+        &socpilot_says(&estimate(6.4), DataHealth::Fresh),
+    );
     assert_eq!(core.battery_warning(), WARNING_CRITICAL);
     assert_eq!(core.px4_mode(), Some(PX4_AUTO_RTL_CUSTOM_MODE));
 }

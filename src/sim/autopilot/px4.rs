@@ -214,7 +214,8 @@ impl AutopilotCore {
             PX4_AUTO_TAKEOFF_CUSTOM_MODE => self.target_m = self.params.mis_takeoff_alt_m,
             // OFFBOARD flies the newest set-point at once.
             PX4_OFFBOARD_CUSTOM_MODE => {
-                self.guided = setpoint.map(|(t, at)| (super::commands::GuidedSetpoint::Thrust(t), at));
+                self.guided =
+                    setpoint.map(|(t, at)| (super::commands::GuidedSetpoint::Thrust(t), at));
             }
             _ => {}
         }
@@ -489,7 +490,11 @@ mod tests {
         );
         rig.run(30.0);
         assert_eq!(rig.core.px4_mode(), Some(PX4_AUTO_LOITER_CUSTOM_MODE));
-        assert!((rig.plant.altitude_m - 2.5).abs() < 0.2, "{}", rig.plant.altitude_m);
+        assert!(
+            (rig.plant.altitude_m - 2.5).abs() < 0.2,
+            "{}",
+            rig.plant.altitude_m
+        );
         rig
     }
 
@@ -514,7 +519,10 @@ mod tests {
             landed(&rig.run(1.0)),
             Some(MavLandedState::MAV_LANDED_STATE_IN_AIR)
         );
-        assert_eq!(rig.core.heartbeat().custom_mode, PX4_AUTO_LOITER_CUSTOM_MODE);
+        assert_eq!(
+            rig.core.heartbeat().custom_mode,
+            PX4_AUTO_LOITER_CUSTOM_MODE
+        );
         // Not a mode it flies: refused; ArduCopter's numbering means nothing.
         assert_eq!(
             set_mode(&mut rig, msgs::PX4_AUTO_MISSION_CUSTOM_MODE),
@@ -615,10 +623,15 @@ mod tests {
         let mut rig = Rig::px4(external());
         let sent = rig.run(1.0);
         assert!(
-            !sent.iter().any(|m| matches!(m, MavMessage::BATTERY_STATUS(_))),
+            !sent
+                .iter()
+                .any(|m| matches!(m, MavMessage::BATTERY_STATUS(_))),
             "no battery before the companion's"
         );
-        rig.send(COMPANION, battery_status(42, &[15_000, 1_234], [999, 0, 0, 0]));
+        rig.send(
+            COMPANION,
+            battery_status(42, &[15_000, 1_234], [999, 0, 0, 0]),
+        );
         let e = rig.core.external_battery().unwrap().clone();
         assert!((e.voltage_v - 16.234).abs() < 1e-9, "{e:?}");
         assert_eq!(e.cells_v.len(), 2);
@@ -637,9 +650,15 @@ mod tests {
         assert_eq!(b.id, 255);
         assert_eq!(&b.voltages[..3], &[15_000, 1_234, u16::MAX]);
         assert_eq!(b.voltages_ext, [0; 4]);
-        assert_eq!((b.battery_remaining, b.current_battery, b.current_consumed), (42, 2050, 1234));
+        assert_eq!(
+            (b.battery_remaining, b.current_battery, b.current_consumed),
+            (42, 2050, 1234)
+        );
         assert_eq!(b.energy_consumed, -1);
-        assert_eq!(b.charge_state, MavBatteryChargeState::MAV_BATTERY_CHARGE_STATE_OK);
+        assert_eq!(
+            b.charge_state,
+            MavBatteryChargeState::MAV_BATTERY_CHARGE_STATE_OK
+        );
         let sys = sent
             .iter()
             .rev()
@@ -654,7 +673,10 @@ mod tests {
         assert!((rig.core.external_battery().unwrap().remaining - 0.42).abs() < 1e-9);
         // An unknown remaining (−1) reads −1 %: an emergency.
         rig.send(COMPANION, battery_status(-1, &[15_000], [0; 4]));
-        assert_eq!(rig.core.external_battery().unwrap().warning, WARNING_EMERGENCY);
+        assert_eq!(
+            rig.core.external_battery().unwrap().warning,
+            WARNING_EMERGENCY
+        );
     }
 
     /// COM_LOW_BAT_ACT 3: critical returns, emergency lands; the warning
@@ -674,7 +696,11 @@ mod tests {
         feed(&mut rig, 50, 1.0);
         feed(&mut rig, 12, 1.0);
         assert_eq!(rig.core.battery_warning(), WARNING_LOW);
-        assert_eq!(rig.core.px4_mode(), Some(PX4_AUTO_LOITER_CUSTOM_MODE), "low: a warning");
+        assert_eq!(
+            rig.core.px4_mode(),
+            Some(PX4_AUTO_LOITER_CUSTOM_MODE),
+            "low: a warning"
+        );
         feed(&mut rig, 6, 1.0);
         assert_eq!(rig.core.battery_warning(), WARNING_CRITICAL);
         assert_eq!(rig.core.px4_mode(), Some(PX4_AUTO_RTL_CUSTOM_MODE));
@@ -686,9 +712,16 @@ mod tests {
         feed(&mut rig, 4, 10.0);
         assert!(!rig.core.armed(), "landed and disarmed");
         let ack = rig.send(GCS, msgs::arm_disarm(AP, ArmAction::Arm));
-        assert_eq!(only_ack(&ack).result, MavResult::MAV_RESULT_TEMPORARILY_REJECTED);
+        assert_eq!(
+            only_ack(&ack).result,
+            MavResult::MAV_RESULT_TEMPORARILY_REJECTED
+        );
         feed(&mut rig, 50, 0.5);
-        assert_eq!(rig.core.battery_warning(), WARNING_NONE, "disarmed: as it is");
+        assert_eq!(
+            rig.core.battery_warning(),
+            WARNING_NONE,
+            "disarmed: as it is"
+        );
         let ack = rig.send(GCS, msgs::arm_disarm(AP, ArmAction::Arm));
         assert_eq!(only_ack(&ack).result, MavResult::MAV_RESULT_ACCEPTED);
     }

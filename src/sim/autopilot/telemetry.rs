@@ -267,9 +267,9 @@ impl AutopilotCore {
                 MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
             ),
         };
-        let px4_auto = self.px4_mode().is_some_and(|m| {
-            m == msgs::PX4_OFFBOARD_CUSTOM_MODE || (m >> 16) & 0xff == 4
-        });
+        let px4_auto = self
+            .px4_mode()
+            .is_some_and(|m| m == msgs::PX4_OFFBOARD_CUSTOM_MODE || (m >> 16) & 0xff == 4);
         if self.mode.is_guided() || px4_auto {
             base_mode |= MavModeFlag::MAV_MODE_FLAG_GUIDED_ENABLED;
         }
