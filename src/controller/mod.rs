@@ -975,6 +975,9 @@ mod tests {
         ] {
             texts.push(format!("socpilot: override on ({} mode)", m.words()));
         }
+        for t in [offboard::READY_TEXT, offboard::ASKING_TEXT] {
+            texts.push(format!("socpilot: {t}"));
+        }
         for s in [
             ChargeState::Unknown,
             ChargeState::Ok,

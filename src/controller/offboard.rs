@@ -43,6 +43,11 @@ use crate::units::Seconds;
 /// is what PX4's documentation asks of offboard programs.
 pub(super) const PRESTREAM_S: f64 = 1.0;
 
+/// Said once per flight when the stream starts: the pilot may switch.
+pub(super) const READY_TEXT: &str = "OFFBOARD ready: streaming set-points";
+/// Said when socpilot asks for OFFBOARD itself.
+pub(super) const ASKING_TEXT: &str = "asking for OFFBOARD (enter_offboard)";
+
 /// How old the land detector's report may be, s (asked for at 5 Hz).
 const IN_AIR_MAX_AGE: Seconds = Seconds(1.0);
 
@@ -153,11 +158,7 @@ impl Controller {
             self.offboard.streaming_since = Some(now);
             if !self.offboard.said_ready {
                 self.offboard.said_ready = true;
-                self.statustext(
-                    MavSeverity::MAV_SEVERITY_INFO,
-                    "OFFBOARD ready: streaming set-points",
-                    out,
-                );
+                self.statustext(MavSeverity::MAV_SEVERITY_INFO, READY_TEXT, out);
             }
         }
         self.send_present_thrust(now, throttle, out);
@@ -214,11 +215,7 @@ impl Controller {
                 {
                     return;
                 }
-                self.statustext(
-                    MavSeverity::MAV_SEVERITY_NOTICE,
-                    "requesting OFFBOARD (thrust.enter_offboard)",
-                    out,
-                );
+                self.statustext(MavSeverity::MAV_SEVERITY_NOTICE, ASKING_TEXT, out);
                 self.send_offboard_request(out);
                 self.offboard.request = Request::Asking {
                     from,

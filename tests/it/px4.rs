@@ -353,7 +353,7 @@ fn enter_offboard_requests_it_once_per_flight() {
     rig.wait_status("socpilot's OFFBOARD", |s| {
         s.px4_mode == Some(PX4_OFFBOARD_CUSTOM_MODE)
     });
-    assert!(rig.heard(Duration::from_secs(3), "requesting OFFBOARD"));
+    assert!(rig.heard(Duration::from_secs(3), "asking for OFFBOARD"));
     assert!(rig.heard(Duration::from_secs(3), "override on"));
     assert_eq!(
         rig.pilot_selects(PX4_POSCTL_CUSTOM_MODE),
