@@ -19,11 +19,14 @@
 //!   it makes of the parameters it reads back.
 //! - `handover`: handing the vehicle back to a mode that flies itself on a
 //!   release in set-point mode, and taking it back once a fault has cleared.
+//! - `offboard`: PX4's set-point stream before OFFBOARD (which PX4 needs
+//!   to accept the switch) and socpilot's own request for it.
 //! - `over_range`: inputs at full scale, counted and said (rate-limited).
 
 pub mod authority;
 mod commands;
 mod handover;
+mod offboard;
 mod over_range;
 mod setup;
 mod spikes;
@@ -199,6 +202,8 @@ pub struct Controller {
     /// The autopilot's guided timeout (GUID_TIMEOUT / COM_OF_LOSS_T), s.
     guided_timeout_s: Option<f64>,
     handover: handover::Handover,
+    /// PX4's pre-OFFBOARD stream and socpilot's own OFFBOARD request.
+    offboard: offboard::Offboard,
     /// The last thrust set-point sent, and when.
     last_thrust: Option<(f64, Seconds)>,
     /// The thrust that hovers, as flown: the engaged commands low-passed,
@@ -266,6 +271,7 @@ impl Controller {
             mode_before_guided: None,
             guided_timeout_s: None,
             handover: handover::Handover::Idle,
+            offboard: offboard::Offboard::default(),
             last_thrust: None,
             hover_thrust: None,
             said_release_limit: false,
@@ -293,6 +299,12 @@ impl Controller {
 
     pub fn engagement(&self) -> Engagement {
         self.pipeline.engagement()
+    }
+
+    /// PX4 in set-point mode: whether the set-point stream PX4 needs
+    /// before it accepts OFFBOARD flows (see `offboard`).
+    pub fn prestreaming(&self) -> bool {
+        self.offboard.streaming()
     }
 
     /// Releases for a data, link or sensor fault in this armed period
@@ -533,13 +545,12 @@ impl Controller {
             MavMessage::NAMED_VALUE_FLOAT(v)
                 if u8::try_from(header.system_id).ok() == Some(self.autopilot.system.get())
                     && header.component_id == self.autopilot.component.get()
+                    && v.value.is_finite()
                     && messages::named_float_name(v).as_deref()
                         == Some(messages::HOVER_BRIDGE_REPORT) =>
             {
                 // socpilot's ArduPilot script runs, flying this hover value.
-                if v.value.is_finite() {
-                    self.hover_bridge = Some((v.value, now));
-                }
+                self.hover_bridge = Some((v.value, now));
             }
             MavMessage::COMMAND_LONG(c) => self.on_command(now, header, c, out),
             MavMessage::COMMAND_INT(c) => {
@@ -673,6 +684,7 @@ impl Controller {
             }
         }
         if mode == ThrustMode::Setpoint {
+            self.drive_offboard(now, &inputs, out);
             self.drive_handover(now, out);
         }
         let releases = self.pipeline.reengagement().releases();
@@ -1046,6 +1058,9 @@ mod tests {
             ThrustMode::Rc,
         ] {
             texts.push(format!("socpilot: override on ({} mode)", m.words()));
+        }
+        for t in [offboard::READY_TEXT, offboard::ASKING_TEXT] {
+            texts.push(format!("socpilot: {t}"));
         }
         for s in [
             ChargeState::Unknown,

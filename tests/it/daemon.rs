@@ -282,9 +282,43 @@ fn setpoint_mode_streams_thrust_only_in_guided() {
 
 #[test]
 fn feedforward_writes_the_hover_parameter_in_small_steps() {
+    // Through socpilot's ArduPilot script (the fake runs its model): the
+    // value is set without a save, and the vehicle's own comes back when
+    // the daemon stops.
     let rig = autopilot(|c| c.params.mot_thst_hover = 0.45);
     let gcs = Gcs::new();
     let daemon = rig.start_daemon(rig.settings(ThrustMode::Feedforward, &gcs));
+    rig.ap.controller.with_core(|c, now| {
+        c.set_mode(now, CopterMode::AltHold);
+        let _ = c.arm(now);
+    });
+    let sent = gcs.wait_for(
+        Duration::from_secs(8),
+        |_, m| matches!(m, MavMessage::NAMED_VALUE_FLOAT(v) if &v.name[..] == b"SOCP_HOVER"),
+    );
+    let Some((_, MavMessage::NAMED_VALUE_FLOAT(v))) = sent else {
+        panic!("no SOCP_HOVER")
+    };
+    // From the autopilot's 0.45 towards base 0.5 × kb, at most 0.01 a write.
+    assert!(v.value > 0.45 && v.value <= 0.4601, "{}", v.value);
+    let mut status = rig.ap.status.clone();
+    rig.runtime
+        .block_on(status.wait_for(|s| s.hover_thrust > 0.455))
+        .unwrap();
+    daemon.stop(&rig.runtime);
+    rig.runtime
+        .block_on(status.wait_for(|s| (s.hover_thrust - 0.45).abs() < 1e-6))
+        .unwrap();
+    assert_eq!(param_saves(&rig), 0, "the script never saves");
+}
+
+#[test]
+fn feedforward_by_param_set_when_asked_for() {
+    let rig = autopilot(|c| c.params.mot_thst_hover = 0.45);
+    let gcs = Gcs::new();
+    let mut s = rig.settings(ThrustMode::Feedforward, &gcs);
+    s.config.thrust.feedforward.via = socpilot::control::FeedforwardVia::ParamSet;
+    let daemon = rig.start_daemon(s);
     rig.ap.controller.with_core(|c, now| {
         c.set_mode(now, CopterMode::AltHold);
         let _ = c.arm(now);
@@ -299,7 +333,6 @@ fn feedforward_writes_the_hover_parameter_in_small_steps() {
         .trim_end_matches('\0')
         .to_string();
     assert_eq!(name, "MOT_THST_HOVER");
-    // From the autopilot's 0.45 towards base 0.5 × kb, at most 0.01 a write.
     assert!(
         p.param_value > 0.45 && p.param_value <= 0.4601,
         "{}",
@@ -310,6 +343,17 @@ fn feedforward_writes_the_hover_parameter_in_small_steps() {
         .block_on(status.wait_for(|s| s.hover_thrust > 0.455))
         .unwrap();
     daemon.stop(&rig.runtime);
+    assert!(param_saves(&rig) >= 1);
+}
+
+/// The fake autopilot's count of parameter writes saved to storage.
+fn param_saves(rig: &Rig) -> u64 {
+    let (tx, rx) = std::sync::mpsc::channel();
+    rig.ap.controller.with_core(move |c, _| {
+        let _ = tx.send(c.param_saves());
+    });
+    rx.recv_timeout(Duration::from_secs(5))
+        .expect("the autopilot answers")
 }
 
 #[test]

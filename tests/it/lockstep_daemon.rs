@@ -57,7 +57,7 @@ fn is_thrust_command(m: &MavMessage) -> bool {
         MavMessage::SET_ATTITUDE_TARGET(_)
             | MavMessage::PARAM_SET(_)
             | MavMessage::RC_CHANNELS_OVERRIDE(_)
-    )
+    ) || matches!(m, MavMessage::NAMED_VALUE_FLOAT(v) if &v.name[..] == b"SOCP_HOVER")
 }
 
 /// Runs `scenario` in `mode` for `seconds` and compares.
@@ -95,7 +95,7 @@ fn same_commands(scenario: ScenarioKind, mode: SimMode, seconds: f64, min_comman
 
 #[test]
 fn setpoint_hover_commands_are_the_daemons() {
-    // Take-off, GUIDED_NOGPS at about 20 s, then eq. 15 at 50 Hz.
+    // Take-off, GUIDED_NOGPS at about 20 s, then the cascade at 50 Hz.
     same_commands(ScenarioKind::Hover, SimMode::Setpoint, 45.0, 500);
 }
 

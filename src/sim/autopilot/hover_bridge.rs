@@ -51,7 +51,7 @@ impl HoverBridge {
     /// Applies socpilot's value `v` (0 or less, or NaN: the own value back).
     pub(super) fn on_value(&mut self, p: &mut AutopilotParams, armed: bool, v: f64, now: f64) {
         self.last_rx = Some(now);
-        if !(v > 0.0) || p.mot_hover_learn != 0 || !armed {
+        if v.is_nan() || v <= 0.0 || p.mot_hover_learn != 0 || !armed {
             self.restore(p);
             return;
         }

@@ -47,7 +47,9 @@
 //! controller objects), `motors` the motor output stage and hover
 //! learning, `battery` its power-module battery and the PX4-style scale,
 //! `power_module` the readings its telemetry carries (ArduPilot's monitor),
-//! `telemetry` the streams it sends.
+//! `telemetry` the streams it sends, `px4` the PX4 flavour
+//! ([`Firmware::Px4`]: PX4's modes, OFFBOARD entry and loss, external
+//! battery and battery failsafe over the same vehicle).
 
 mod battery;
 mod commands;
@@ -59,6 +61,7 @@ mod params;
 mod pid;
 mod poscontrol;
 mod power_module;
+mod px4;
 mod telemetry;
 #[cfg(test)]
 mod test_rig;
@@ -73,6 +76,9 @@ pub use modes::{LANDED_ALTITUDE_M, LANDED_CLIMB_MPS};
 pub use motors::{BATTERY_FILTER_HZ, HOVER_LEARN_TC_S, HOVER_RANGE, POSCONTROL_THROTTLE_CUTOFF_HZ};
 pub use params::{AP_MODEL_ARDUCOPTER, AP_MODEL_CLASSIC, AutopilotParams};
 pub use power_module::PowerModuleModel;
+pub use px4::{
+    ExternalBattery, Firmware, WARNING_CRITICAL, WARNING_EMERGENCY, WARNING_LOW, WARNING_NONE,
+};
 
 use battery::Battery;
 use commands::GuidedSetpoint;
@@ -127,6 +133,10 @@ pub enum AutopilotError {
     UnknownMode(u32),
     #[error("{0}")]
     BadCommand(&'static str),
+    /// Refused for now (PX4: OFFBOARD without set-points, arming on a
+    /// low battery).
+    #[error("{0}")]
+    TemporarilyRejected(&'static str),
     #[error("message {0} cannot be streamed")]
     UnknownStream(u32),
 }
@@ -166,6 +176,8 @@ pub struct AutopilotConfig {
     /// Whether it runs socpilot's script, whose hover feed-forward sets
     /// MOT_THST_HOVER without saving it. Default true.
     pub hover_bridge: bool,
+    /// The flight stack it shows on the wire. Default ArduCopter.
+    pub firmware: Firmware,
 }
 
 impl Default for AutopilotConfig {
@@ -177,6 +189,7 @@ impl Default for AutopilotConfig {
             home_amsl_m: 100.0,
             power_module: PowerModuleModel::default(),
             hover_bridge: true,
+            firmware: Firmware::default(),
         }
     }
 }
@@ -207,6 +220,8 @@ pub struct AutopilotStatus {
     /// The thrust gain of the sag compensations (1 when off): 1 / lift_max
     /// of MOT_BAT_VOLT_MAX times the PX4-style scale.
     pub compensation_gain: f64,
+    /// The PX4 flavour's custom mode (None on ArduCopter).
+    pub px4_mode: Option<u32>,
 }
 
 /// The fake autopilot.
@@ -247,6 +262,8 @@ pub struct AutopilotCore {
     /// Parameter writes saved to storage (ArduPilot saves each PARAM_SET
     /// that changes a value); kept across reboots, as wear is.
     param_saves: u64,
+    /// The PX4 flavour's state (None on ArduCopter).
+    px4: Option<px4::Px4State>,
 }
 
 impl AutopilotCore {
@@ -256,6 +273,7 @@ impl AutopilotCore {
         let params = config.params.clone();
         let power_module = PowerModule::new(config.power_module);
         let pos = PosControlU::new(&params);
+        let firmware = config.firmware;
         Self {
             config,
             params,
@@ -277,9 +295,10 @@ impl AutopilotCore {
             throttle: 0.0,
             gain: 1.0,
             source: ThrottleSource::Disarmed,
-            streams: Stream::defaults(),
             hover_bridge: hover_bridge::HoverBridge::default(),
             param_saves: 0,
+            streams: Stream::defaults(firmware),
+            px4: (firmware == Firmware::Px4).then(px4::Px4State::new),
         }
     }
 
@@ -413,6 +432,7 @@ impl AutopilotCore {
             hover_thrust: self.params.mot_thst_hover,
             soc_pct: self.soc_pct(),
             compensation_gain: self.gain,
+            px4_mode: self.px4_mode(),
         }
     }
 
