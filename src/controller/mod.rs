@@ -519,7 +519,11 @@ impl Controller {
                 system: header.system_id,
                 total: self.refusals.total(),
             }));
-            if let MavMessage::COMMAND_LONG(c) = msg {
+            // A command socpilot would have served, refused (a broadcast
+            // to component 0 is not served from anyone).
+            if let MavMessage::COMMAND_LONG(c) = msg
+                && c.target_component != 0
+            {
                 out.push(Action::Observe(Observation::Command {
                     from: *header,
                     command: c.command,
@@ -935,6 +939,36 @@ mod tests {
             }
         }
         all.to_vec()
+    }
+
+    /// A command from a system not allowed to give one is refused and
+    /// observed as such, only if it would have been served from one that
+    /// is: a broadcast to component 0 is served from no one.
+    #[test]
+    fn refused_commands_are_observed_as_served_ones_would_be() {
+        let mut c = Controller::new(crate::config::Config::defaults(), Seconds(0.0));
+        let commands = |c: &mut Controller, component: u8| {
+            let mut out = Vec::new();
+            let msg = MavMessage::COMMAND_LONG(mavlink::dialects::common::COMMAND_LONG_DATA {
+                command: MavCmd::MAV_CMD_REQUEST_MESSAGE,
+                param1: 147.0,
+                target_system: 1,
+                target_component: component,
+                ..Default::default()
+            });
+            let header = MavHeader {
+                system_id: 42,
+                component_id: 1,
+                sequence: 0,
+            };
+            c.on_message(Seconds(1.0), &header, &msg, &mut out);
+            out.iter()
+                .filter(|a| matches!(a, Action::Observe(Observation::Command { .. })))
+                .count()
+        };
+        assert_eq!(commands(&mut c, 0), 0);
+        assert_eq!(commands(&mut c, 191), 1);
+        assert_eq!(commands(&mut c, 180), 1);
     }
 
     fn power_module_controller(battery_id: u8) -> Controller {

@@ -312,6 +312,68 @@ fn feedforward_writes_the_hover_parameter_in_small_steps() {
     assert_eq!(param_saves(&rig), 0, "the script never saves");
 }
 
+/// The crash path: the real binary, SIGKILLed while its hover value is
+/// applied, sends nothing more; the script gives the vehicle its own value
+/// back after its timeout, and nothing was ever saved.
+#[cfg(unix)]
+#[test]
+fn a_killed_daemons_hover_value_is_given_back_by_the_script() {
+    let rig = autopilot(|c| c.params.mot_thst_hover = 0.45);
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("socpilot.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "[sensor]\nsource = \"sim\"\n\
+             [estimator]\nrest_time_s = 0.5\n\
+             [sampling]\nrate_hz = 100.0\n\
+             [thrust]\nmode = \"feedforward\"\n\
+             [mavlink]\nendpoints = [{:?}]\n",
+            rig.ap.endpoint()
+        ),
+    )
+    .unwrap();
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_socpilot"))
+        .args(["run", "--config", config.to_str().unwrap()])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .expect("socpilot starts");
+    rig.ap.controller.with_core(|c, now| {
+        c.set_mode(now, CopterMode::AltHold);
+        let _ = c.arm(now);
+    });
+    let mut status = rig.ap.status.clone();
+    let applied = rig.runtime.block_on(async {
+        tokio::time::timeout(
+            Duration::from_secs(15),
+            status.wait_for(|s| s.hover_thrust > 0.455),
+        )
+        .await
+        .is_ok_and(|r| r.is_ok())
+    });
+    if !applied {
+        let _ = child.kill();
+        panic!("socpilot's hover value never applied");
+    }
+    child.kill().expect("SIGKILL");
+    let _ = child.wait();
+    let killed_at = Instant::now();
+    let back = rig.runtime.block_on(async {
+        tokio::time::timeout(
+            Duration::from_secs(8),
+            status.wait_for(|s| (s.hover_thrust - 0.45).abs() < 1e-6),
+        )
+        .await
+        .is_ok_and(|r| r.is_ok())
+    });
+    assert!(back, "the own value back after the script's timeout");
+    let back_after = killed_at.elapsed();
+    // Not before the script's 3 s timeout (less the last value's age).
+    assert!(back_after > Duration::from_secs(1), "{back_after:?}");
+    assert_eq!(param_saves(&rig), 0);
+}
+
 #[test]
 fn feedforward_by_param_set_when_asked_for() {
     let rig = autopilot(|c| c.params.mot_thst_hover = 0.45);
