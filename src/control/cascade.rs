@@ -360,6 +360,17 @@ mod tests {
         }
     }
 
+    /// The default loop, kb on its output, thrust within `lo..hi`.
+    fn controller(lo: f64, hi: f64) -> CascadeController {
+        CascadeController::new(
+            &CascadeConfig::default(),
+            KbApplication::Output,
+            lo,
+            hi,
+            5.0,
+        )
+    }
+
     /// Engages on a full pack, lets it sag to `gain` of its thrust per
     /// command while kb moves to `kb`, then flies a 2 m step at 50 Hz;
     /// returns the step's IAE over 10 s and its overshoot.
@@ -367,13 +378,7 @@ mod tests {
         let dt = 0.02;
         let (from, to) = if up { (10.0, 12.0) } else { (12.0, 10.0) };
         let mut v = Vehicle::new(from, 0.4, 1.0);
-        let mut c = CascadeController::new(
-            &CascadeConfig::default(),
-            KbApplication::Output,
-            0.0,
-            1.0,
-            5.0,
-        );
+        let mut c = controller(0.0, 1.0);
         c.reset(0.4);
         for i in 0..1500 {
             // The sag over 20 s, kb following it.
@@ -394,13 +399,7 @@ mod tests {
 
     #[test]
     fn engagement_is_bumpless() {
-        let mut c = CascadeController::new(
-            &CascadeConfig::default(),
-            KbApplication::Output,
-            0.0,
-            1.0,
-            5.0,
-        );
+        let mut c = controller(0.0, 1.0);
         c.reset(0.47);
         let u = c.update(10.0, 10.0, Some(0.0), 0.02, 1.1);
         assert!((u - 0.47).abs() < 1e-12, "{u}");
@@ -444,13 +443,7 @@ mod tests {
 
     #[test]
     fn bad_inputs_hold_and_the_output_stays_bounded() {
-        let mut c = CascadeController::new(
-            &CascadeConfig::default(),
-            KbApplication::Output,
-            0.1,
-            0.8,
-            5.0,
-        );
+        let mut c = controller(0.1, 0.8);
         c.reset(0.5);
         let u = c.update(10.0, 10.0, None, 0.02, 1.0);
         for (sp, alt, kb) in [

@@ -263,8 +263,8 @@ pub struct ThrustConfig {
     /// leaving the autopilot headroom for attitude control.
     pub max: f64,
     /// Largest change of the command, thrust fraction per second. Default
-    /// `0.5`. In `rc` mode it is a fraction of the PWM range per second
-    /// (0.5 · 0.8 ms = 0.4 ms/s by default); `feedforward` writes are limited
+    /// `3.0`. In `rc` mode it is a fraction of the PWM range per second
+    /// (3.0 · 0.8 ms = 2.4 ms/s by default); `feedforward` writes are limited
     /// by `feedforward.max_step` instead.
     pub slew_per_s: f64,
     /// PX4 in `setpoint` mode: request OFFBOARD (MAV_CMD_DO_SET_MODE) once

@@ -26,7 +26,7 @@ use mavlink::dialects::common::{MavMessage, MavSeverity};
 
 use super::{ALTITUDE_MAX_AGE, Action, Controller, THROTTLE_MAX_AGE};
 use crate::config::FallbackMode;
-use crate::control::{Command, ThrustMode};
+use crate::control::ThrustMode;
 use crate::link::messages::{self, CopterMode};
 use crate::link::tracker::Flavour;
 use crate::pipeline::{Engagement, Gate, ReleaseReason};
@@ -321,24 +321,7 @@ impl Controller {
         // feed-forward at the present kb.
         let hover = self
             .hover_thrust
-            .unwrap_or(self.settings.config.altitude.kff * self.pipeline.kb())
-            .clamp(t.min, t.max);
-        let thrust = match self.last_thrust {
-            Some((last, at)) => {
-                let dt = (now.0 - at.0).max(0.0);
-                let step = t.slew_per_s * dt;
-                last + (hover - last).clamp(-step, step)
-            }
-            None => hover,
-        };
-        self.last_thrust = Some((thrust, now));
-        self.ctx.time_boot_ms = self.time_boot_ms(now);
-        let cmd = Command::AttitudeThrust {
-            thrust: thrust as f32,
-        };
-        match messages::command_message(&cmd, &self.ctx) {
-            Ok(msg) => self.send(self.companion, msg, out),
-            Err(e) => tracing::warn!(error = %e, "cannot build the hover set-point"),
-        }
+            .unwrap_or(self.settings.config.altitude.kff * self.pipeline.kb());
+        self.send_slewed_thrust(now, hover, f64::INFINITY, out);
     }
 }

@@ -795,6 +795,37 @@ impl Controller {
             && self.tracker.flavour() == Some(Flavour::Px4)
     }
 
+    /// A SET_ATTITUDE_TARGET of `target` thrust within `thrust.min..max`,
+    /// moved from the last set-point at `thrust.slew_per_s` when that one
+    /// is at most `slew_from_max_age_s` old (the handover's hover and the
+    /// pre-OFFBOARD stream, outside the pipeline's engaged output).
+    fn send_slewed_thrust(
+        &mut self,
+        now: Seconds,
+        target: f64,
+        slew_from_max_age_s: f64,
+        out: &mut Vec<Action>,
+    ) {
+        let t = &self.settings.config.thrust;
+        let target = target.clamp(t.min, t.max);
+        let thrust = match self.last_thrust {
+            Some((last, at)) if now.0 - at.0 <= slew_from_max_age_s => {
+                let step = t.slew_per_s * (now.0 - at.0).max(0.0);
+                last + (target - last).clamp(-step, step)
+            }
+            _ => target,
+        };
+        self.last_thrust = Some((thrust, now));
+        self.ctx.time_boot_ms = self.time_boot_ms(now);
+        let cmd = Command::AttitudeThrust {
+            thrust: thrust as f32,
+        };
+        match messages::command_message(&cmd, &self.ctx) {
+            Ok(msg) => self.send(self.companion, msg, out),
+            Err(e) => tracing::warn!(error = %e, "cannot build the thrust set-point"),
+        }
+    }
+
     /// In set-point mode: whether the autopilot's guided timeout is
     /// unknown or too long (see `setup`).
     fn guided_timeout_too_long(&self) -> bool {

@@ -32,7 +32,7 @@ use mavlink::dialects::common::MavSeverity;
 
 use super::handover::{ATTEMPTS, Handover, RETRY_AFTER_S};
 use super::{Action, Controller, THROTTLE_MAX_AGE};
-use crate::control::{Command, ThrustMode};
+use crate::control::ThrustMode;
 use crate::link::messages::{self, PX4_OFFBOARD_CUSTOM_MODE};
 use crate::link::tracker::Flavour;
 use crate::pipeline::{Engagement, TickInputs};
@@ -179,24 +179,7 @@ impl Controller {
     /// the configured bounds and moved from the last set-point at the
     /// configured slew rate.
     fn send_present_thrust(&mut self, now: Seconds, throttle: f64, out: &mut Vec<Action>) {
-        let t = &self.settings.config.thrust;
-        let target = throttle.clamp(t.min, t.max);
-        let thrust = match self.last_thrust {
-            Some((last, at)) if now.0 - at.0 <= SLEW_FROM_MAX_AGE_S => {
-                let step = t.slew_per_s * (now.0 - at.0).max(0.0);
-                last + (target - last).clamp(-step, step)
-            }
-            _ => target,
-        };
-        self.last_thrust = Some((thrust, now));
-        self.ctx.time_boot_ms = self.time_boot_ms(now);
-        let cmd = Command::AttitudeThrust {
-            thrust: thrust as f32,
-        };
-        match messages::command_message(&cmd, &self.ctx) {
-            Ok(msg) => self.send(self.companion, msg, out),
-            Err(e) => tracing::warn!(error = %e, "cannot build the pre-OFFBOARD set-point"),
-        }
+        self.send_slewed_thrust(now, throttle, SLEW_FROM_MAX_AGE_S, out);
     }
 
     /// `thrust.enter_offboard`: asks for OFFBOARD once the stream has
