@@ -17,16 +17,19 @@ use crate::validate::{FieldError, check_positive, check_range};
 /// the thrust command, which no usable pack needs.
 pub const KB_CEILING: f64 = 3.0;
 
-/// Where eq. 15's battery gain is applied.
+/// Where the set-point loop's battery gain is applied.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum KbApplication {
-    /// `u = (kp·e + kI·∫e + kD·de/dt + kff) · kb`: eq. 15 as printed, which
-    /// also restores the feedback loop's gain on a sagging pack.
+    /// On the whole output, which also restores the feedback loop's gain
+    /// on a sagging pack: eq. 15 as printed,
+    /// `u = (kp·e + kI·∫e + kD·de/dt + kff) · kb`; the cascade's
+    /// `u = kb · h0 · (1 + a/g)`.
     #[default]
     Output,
-    /// `u = kp·e + kI·∫e + kD·de/dt + kff · kb`: the paper's block diagram,
-    /// with the compensation only on the feed-forward line.
+    /// On the hover term only: the paper's block diagram,
+    /// `u = kp·e + kI·∫e + kD·de/dt + kff · kb`; the cascade's
+    /// `u = h0 · (kb + a/g)`.
     Feedforward,
 }
 
