@@ -67,7 +67,25 @@ fn fixture() -> &'static Fixture {
         // Two simulations side by side: the machine has two cores. The
         // hover flies two packs in parallel (the paper's), at seed 1, on
         // the paper's actuator, whose kb the truth below is.
+        let sitl = f.path("sitl.csv");
         std::thread::scope(|scope| {
+            // The same calm hover on ArduPilot SITL's motor law (thrust ∝
+            // V² on its expo curve), the flights' default.
+            scope.spawn(|| {
+                ok(&[
+                    "sim",
+                    "--scenario",
+                    "hover",
+                    "--mode",
+                    "off",
+                    "--gust-ms",
+                    "0",
+                    "--battery",
+                    arg(&calm_p),
+                    "--csv",
+                    arg(&sitl),
+                ])
+            });
             scope.spawn(|| {
                 ok(&[
                     "sim",
@@ -223,6 +241,38 @@ fn a_calm_hover_gives_the_simulated_kb_within_0_005() {
     );
     let listed = ok(&["profiles", "--file", arg(&out)]);
     assert!(listed.contains("small-2200-4s"), "{listed}");
+}
+
+/// On SITL's motor law the ESC output is not the thrust: with the
+/// vehicle's thrust curve given (MOT_THST_EXPO 0.65, MOT_SPIN_MIN/MAX
+/// 0.15/0.95, SITL's defaults) the fit undoes it, and the kb is the
+/// motor's (V(s0)/V(s))² within 0.005; read as linear, the same log gives
+/// a kb several times further off.
+#[test]
+fn a_sitl_motor_hover_gives_its_kb_through_the_thrust_curve() {
+    let f = fixture();
+    let (log, profile) = (f.path("sitl.csv"), f.path("calm.toml"));
+    let fit_with = |extra: &[&str]| {
+        let mut args = vec![
+            "calibrate",
+            "flight",
+            arg(&log),
+            "--profile",
+            arg(&profile),
+            "--parallel",
+            "2",
+            "--json",
+        ];
+        args.extend_from_slice(extra);
+        json(&ok(&args))
+    };
+    let curve = fit_with(&["--expo", "0.65", "--spin-min", "0.15", "--spin-max", "0.95"]);
+    let err = truth_error(&log, &curve, 2.0);
+    let linear = fit_with(&["--expo", "0", "--spin-min", "0", "--spin-max", "1"]);
+    let err_linear = truth_error(&log, &linear, 2.0);
+    eprintln!("SITL motor: kb within {err:.4} of the truth; read as linear {err_linear:.4}");
+    assert!(err <= 0.005, "{err}");
+    assert!(err_linear > 3.0 * err, "{err_linear} vs {err}");
 }
 
 /// In the simulator's default gusts (1 m/s RMS vertical) a 2 % bin's

@@ -165,3 +165,34 @@ mod tests {
         assert_eq!(reports, 5);
     }
 }
+
+#[cfg(test)]
+mod core_tests {
+    use mavlink::MavHeader;
+
+    use super::super::{AutopilotConfig, AutopilotCore};
+    use crate::link::messages::hover_bridge;
+    use crate::units::Seconds;
+
+    /// socpilot's value reaches the autopilot's RAM only: a reboot comes
+    /// back with the vehicle's own, and nothing was saved.
+    #[test]
+    fn a_reboot_comes_back_with_the_own_value_and_nothing_is_saved() {
+        let mut cfg = AutopilotConfig::default();
+        cfg.params.mot_thst_hover = 0.4;
+        cfg.params.mot_hover_learn = 0;
+        let mut core = AutopilotCore::new(cfg);
+        core.arm(Seconds(0.0)).expect("arms");
+        let companion = MavHeader {
+            system_id: 1,
+            component_id: 191,
+            sequence: 0,
+        };
+        let msg = hover_bridge(0, 0.44).unwrap();
+        core.handle(Seconds(1.0), &companion, &msg);
+        assert_eq!(core.hover_param(), f64::from(0.44f32));
+        core.reboot(Seconds(2.0));
+        assert_eq!(core.hover_param(), 0.4);
+        assert_eq!(core.param_saves(), 0);
+    }
+}
