@@ -270,7 +270,14 @@ fn a_sitl_motor_hover_gives_its_kb_through_the_thrust_curve() {
     let err = truth_error(&log, &curve, 2.0);
     let linear = fit_with(&["--expo", "0", "--spin-min", "0", "--spin-max", "1"]);
     let err_linear = truth_error(&log, &linear, 2.0);
-    eprintln!("SITL motor: kb within {err:.4} of the truth; read as linear {err_linear:.4}");
+    let (lo, hi) = (
+        num(&curve["kb"]["soc_range"][0]),
+        num(&curve["kb"]["soc_range"][1]),
+    );
+    eprintln!(
+        "SITL motor: kb within {err:.4} of the truth over {lo:.1}–{hi:.1} %; \
+         read as linear {err_linear:.4}"
+    );
     assert!(err <= 0.005, "{err}");
     assert!(err_linear > 3.0 * err, "{err_linear} vs {err}");
 }
