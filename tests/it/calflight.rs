@@ -64,59 +64,28 @@ fn fixture() -> &'static Fixture {
         }
         let (calm, gusty) = (f.path("calm.csv"), f.path("gusty.csv"));
         let (calm_p, gusty_p) = (f.path("calm.toml"), f.path("gusty.toml"));
-        // Two simulations side by side: the machine has two cores. The
-        // hover flies two packs in parallel (the paper's), at seed 1, on
-        // the paper's actuator, whose kb the truth below is.
         let sitl = f.path("sitl.csv");
+        // Three simulations, two at a time (the machine has two cores): the
+        // hover flies two packs in parallel (the paper's), at seed 1; the
+        // calm and gusty ones on the paper's actuator, whose kb the truth
+        // below is, the third calm on ArduPilot SITL's motor law (thrust ∝
+        // V² on its expo curve), the flights' default.
+        let hover = |profile: &Path, csv: &Path, calm: bool, paper: bool| {
+            let mut args = vec!["sim", "--scenario", "hover", "--mode", "off"];
+            if calm {
+                args.extend(["--gust-ms", "0"]);
+            }
+            if paper {
+                args.extend(["--motors", "paper"]);
+            }
+            args.extend(["--battery", arg(profile), "--csv", arg(csv)]);
+            ok(&args);
+        };
         std::thread::scope(|scope| {
-            // The same calm hover on ArduPilot SITL's motor law (thrust ∝
-            // V² on its expo curve), the flights' default.
-            scope.spawn(|| {
-                ok(&[
-                    "sim",
-                    "--scenario",
-                    "hover",
-                    "--mode",
-                    "off",
-                    "--gust-ms",
-                    "0",
-                    "--battery",
-                    arg(&calm_p),
-                    "--csv",
-                    arg(&sitl),
-                ])
-            });
-            scope.spawn(|| {
-                ok(&[
-                    "sim",
-                    "--scenario",
-                    "hover",
-                    "--mode",
-                    "off",
-                    "--gust-ms",
-                    "0",
-                    "--motors",
-                    "paper",
-                    "--battery",
-                    arg(&calm_p),
-                    "--csv",
-                    arg(&calm),
-                ])
-            });
-            ok(&[
-                "sim",
-                "--scenario",
-                "hover",
-                "--mode",
-                "off",
-                "--motors",
-                "paper",
-                "--battery",
-                arg(&gusty_p),
-                "--csv",
-                arg(&gusty),
-            ]);
+            scope.spawn(|| hover(&calm_p, &sitl, true, false));
+            scope.spawn(|| hover(&calm_p, &calm, true, true));
         });
+        hover(&gusty_p, &gusty, false, true);
         f
     })
 }

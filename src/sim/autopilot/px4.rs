@@ -262,16 +262,7 @@ impl AutopilotCore {
             .map(|&mv| f64::from(mv) / 1000.0)
             .collect();
         let remaining = f64::from(b.battery_remaining) / 100.0;
-        let p = &self.params;
-        let warning = if remaining < p.bat_emergen_thr {
-            WARNING_EMERGENCY
-        } else if remaining < p.bat_crit_thr {
-            WARNING_CRITICAL
-        } else if remaining < p.bat_low_thr {
-            WARNING_LOW
-        } else {
-            WARNING_NONE
-        };
+        let warning = self.px4_warning_at(remaining);
         let reading = ExternalBattery {
             voltage_v: cells_v.iter().sum(),
             cells_v,
@@ -303,7 +294,12 @@ impl AutopilotCore {
         if self.params.bat1_source == 1 {
             return self.external_battery().map_or(WARNING_NONE, |e| e.warning);
         }
-        let remaining = self.soc_pct() / 100.0;
+        self.px4_warning_at(self.soc_pct() / 100.0)
+    }
+
+    /// PX4's warning for a `remaining` fraction: BAT_EMERGEN_THR,
+    /// BAT_CRIT_THR and BAT_LOW_THR, most severe first.
+    fn px4_warning_at(&self, remaining: f64) -> u8 {
         let p = &self.params;
         if remaining < p.bat_emergen_thr {
             WARNING_EMERGENCY
