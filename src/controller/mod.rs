@@ -124,9 +124,25 @@ const ALTITUDE_MAX_AGE: Seconds = Seconds(0.5);
 /// How old the ArduPilot script's hover report may be to start from: it
 /// reports once a second.
 const HOVER_BRIDGE_MAX_AGE: Seconds = Seconds(3.0);
+/// The longest typical interval of the altitude telemetry set-point mode
+/// flies on, s. Measured in the simulator's step test: at 0.15 s (6.7 Hz)
+/// the cascade flies as at 50 Hz (spread 1.025, overshoot 0.03 m); at 0.2 s
+/// it overshoots 0.5 m and holds a hover only within 0.9 m. socpilot asks
+/// for 50 Hz.
+const MAX_ALTITUDE_PERIOD_S: f64 = 0.15;
 /// How often the hover value is repeated to the script while engaged
 /// (its timeout is 3 s).
 const HOVER_BRIDGE_REPEAT: Seconds = Seconds(1.0);
+
+/// What the pilot is told when the altitude telemetry comes every
+/// `period_s` seconds, too seldom for set-point mode.
+fn altitude_slow_text(period_s: f64) -> String {
+    format!(
+        "altitude at {:.0} Hz: set-point needs {:.0} Hz",
+        1.0 / period_s,
+        (1.0 / MAX_ALTITUDE_PERIOD_S).ceil()
+    )
+}
 
 /// Whether something heard `at` is at most `max_age` old at `now`.
 fn fresh_within(at: Seconds, now: Seconds, max_age: Seconds) -> bool {
@@ -179,6 +195,8 @@ pub struct Controller {
     /// every second while engaged, as the script gives the vehicle its own
     /// value back after its timeout without one.
     hover_sent: Option<(f32, Seconds)>,
+    /// Whether the too-slow altitude telemetry has been said.
+    said_altitude_slow: bool,
     double_compensation: Option<String>,
     setpoint_m: Option<f64>,
     /// When `setpoint_m` was given (None: the altitude held at engagement).
@@ -257,6 +275,7 @@ impl Controller {
             hover_param_original: None,
             hover_bridge: None,
             hover_sent: None,
+            said_altitude_slow: false,
             double_compensation: None,
             setpoint_m: None,
             setpoint_at: None,
@@ -584,6 +603,7 @@ impl Controller {
         pre.compensation_conflict = self.double_compensation.is_some();
         pre.guided_timeout_too_long = self.guided_timeout_too_long();
         pre.storage_wear = self.feedforward_wears_storage();
+        pre.altitude_too_slow = self.altitude_too_slow(out);
         self.ask_guided_timeout(now, out);
         pre.mode_ok &= self.engagement_allowed && !self.handover.holds_off_engagement();
         let altitude = self.tracker.altitude(now, ALTITUDE_MAX_AGE);
@@ -785,6 +805,27 @@ impl Controller {
         }
     }
 
+    /// In set-point mode: whether the altitude telemetry comes more seldom
+    /// than the altitude loop can hold the vehicle on (said once each time
+    /// it starts).
+    fn altitude_too_slow(&mut self, out: &mut Vec<Action>) -> bool {
+        let slow = self.settings.config.thrust.mode == ThrustMode::Setpoint
+            && self
+                .tracker
+                .altitude_period()
+                .is_some_and(|p| p > MAX_ALTITUDE_PERIOD_S);
+        if slow && !self.said_altitude_slow {
+            let period = self.tracker.altitude_period().unwrap_or(f64::INFINITY);
+            self.statustext(
+                MavSeverity::MAV_SEVERITY_WARNING,
+                &altitude_slow_text(period),
+                out,
+            );
+        }
+        self.said_altitude_slow = slow;
+        slow
+    }
+
     /// Feed-forward through the bridge on PX4, which has none: the only way
     /// there is PARAM_SET, which PX4 saves every time, and the
     /// configuration did not ask for it.
@@ -958,6 +999,7 @@ mod tests {
             DoubleCompensation,
             GuidedTimeoutTooLong,
             StorageWear,
+            AltitudeTooSlow,
             Settling,
             ReleaseLimit,
         ];
@@ -965,8 +1007,8 @@ mod tests {
             match r {
                 ModeOff | Starting | ShuttingDown | AutopilotLost | Disarmed | WrongMode
                 | NoSensorData | SensorInvalid | SensorStale | NoAltitude | NoStartingValue
-                | DoubleCompensation | GuidedTimeoutTooLong | StorageWear | Settling
-                | ReleaseLimit => {}
+                | DoubleCompensation | GuidedTimeoutTooLong | StorageWear | AltitudeTooSlow
+                | Settling | ReleaseLimit => {}
             }
         }
         all.to_vec()
@@ -1126,6 +1168,9 @@ mod tests {
         }
         for t in [offboard::READY_TEXT, offboard::ASKING_TEXT] {
             texts.push(format!("socpilot: {t}"));
+        }
+        for period in [MAX_ALTITUDE_PERIOD_S + 1e-3, 0.25, 10.0] {
+            texts.push(format!("socpilot: {}", altitude_slow_text(period)));
         }
         for s in [
             ChargeState::Unknown,

@@ -40,6 +40,9 @@ pub struct Preconditions {
     /// The output would write parameters the autopilot saves to storage
     /// (feed-forward by PARAM_SET where no bridge exists, not asked for).
     pub storage_wear: bool,
+    /// Set-point mode with the altitude telemetry arriving too seldom for
+    /// the altitude loop (see [`AutopilotTracker::altitude_period`]).
+    pub altitude_too_slow: bool,
 }
 
 impl Preconditions {
@@ -51,8 +54,13 @@ impl Preconditions {
         compensation_conflict: false,
         guided_timeout_too_long: false,
         storage_wear: false,
+        altitude_too_slow: false,
     };
 }
+
+/// How many altitude intervals [`AutopilotTracker::altitude_period`] takes
+/// the median of.
+pub const ALTITUDE_GAPS: usize = 9;
 
 /// Which autopilot is on the other end, from its HEARTBEAT; decides
 /// parameter names (MOT_THST_HOVER or MPC_THR_HOVER) and mode numbers.
@@ -189,6 +197,8 @@ pub struct AutopilotTracker {
     throttle: Option<(f64, Seconds)>,
     /// EXTENDED_SYS_STATE's landed state (its land detector's verdict).
     landed: Option<(MavLandedState, Seconds)>,
+    /// The intervals between the last altitude readings, s, oldest first.
+    altitude_gaps: std::collections::VecDeque<f64>,
     yaw: Option<(f32, Seconds)>,
     power: Option<PowerReading>,
     params: HashMap<ParamId, ParamReading>,
@@ -211,6 +221,7 @@ impl AutopilotTracker {
             altitude: None,
             throttle: None,
             landed: None,
+            altitude_gaps: std::collections::VecDeque::new(),
             yaw: None,
             power: None,
             params: HashMap::new(),
@@ -275,7 +286,7 @@ impl AutopilotTracker {
                 self.custom_mode = Some(h.custom_mode);
             }
             MavMessage::GLOBAL_POSITION_INT(p) => {
-                self.altitude = Some(AltitudeReading {
+                self.note_altitude(AltitudeReading {
                     altitude_m: f64::from(p.relative_alt) / 1000.0,
                     climb_mps: Some(f64::from(-i32::from(p.vz)) / 100.0),
                     at: now,
@@ -283,7 +294,7 @@ impl AutopilotTracker {
                 });
             }
             MavMessage::ALTITUDE(a) if a.altitude_relative.is_finite() => {
-                self.altitude = Some(AltitudeReading {
+                self.note_altitude(AltitudeReading {
                     altitude_m: f64::from(a.altitude_relative),
                     climb_mps: None,
                     at: now,
@@ -366,6 +377,7 @@ impl AutopilotTracker {
                 self.params.clear();
                 self.param_count = None;
                 self.altitude = None;
+                self.altitude_gaps.clear();
                 self.throttle = None;
                 self.landed = None;
                 self.yaw = None;
@@ -401,12 +413,38 @@ impl AutopilotTracker {
             compensation_conflict: false,
             guided_timeout_too_long: false,
             storage_wear: false,
+            altitude_too_slow: false,
         }
     }
 
     /// The latest altitude if it is at most `max_age` old at `now`.
     pub fn altitude(&self, now: Seconds, max_age: Seconds) -> Option<AltitudeReading> {
         self.altitude.filter(|a| fresh(a.at, now, max_age))
+    }
+
+    /// The typical interval of the altitude telemetry, s: the median of
+    /// the last [`ALTITUDE_GAPS`] intervals, once there are that many (a
+    /// lost message or two does not move it, a slow stream does).
+    pub fn altitude_period(&self) -> Option<f64> {
+        if self.altitude_gaps.len() < ALTITUDE_GAPS {
+            return None;
+        }
+        let mut gaps: Vec<f64> = self.altitude_gaps.iter().copied().collect();
+        gaps.sort_by(f64::total_cmp);
+        Some(gaps[gaps.len() / 2])
+    }
+
+    fn note_altitude(&mut self, reading: AltitudeReading) {
+        if let Some(prev) = self.altitude {
+            let gap = reading.at.0 - prev.at.0;
+            if gap.is_finite() && gap > 0.0 {
+                if self.altitude_gaps.len() == ALTITUDE_GAPS {
+                    self.altitude_gaps.pop_front();
+                }
+                self.altitude_gaps.push_back(gap);
+            }
+        }
+        self.altitude = Some(reading);
     }
 
     /// The throttle the autopilot reports flying with (VFR_HUD, 0–1), if at
@@ -713,6 +751,31 @@ mod tests {
         h.autopilot = MavAutopilot::MAV_AUTOPILOT_INVALID;
         feed(&mut t, 0.0, AP, MavMessage::HEARTBEAT(h));
         assert!(!t.is_alive(Seconds(0.0)));
+    }
+
+    #[test]
+    fn the_altitude_period_is_the_median_interval_and_shrugs_off_a_lost_message() {
+        let mut t = tracker();
+        let mut now = 0.0;
+        let mut boot_ms = 1000;
+        let mut feed_every = |t: &mut AutopilotTracker, n: usize, dt: f64| {
+            for _ in 0..n {
+                now += dt;
+                boot_ms += (dt * 1000.0) as u32;
+                feed(t, now, AP, position(boot_ms, 5000, 0));
+            }
+        };
+        feed_every(&mut t, ALTITUDE_GAPS, 0.02);
+        assert_eq!(t.altitude_period(), None, "one interval short");
+        feed_every(&mut t, 1, 0.02);
+        assert!((t.altitude_period().unwrap() - 0.02).abs() < 1e-9);
+        // Two messages lost: the median stays.
+        feed_every(&mut t, 1, 0.06);
+        feed_every(&mut t, 1, 0.02);
+        assert!((t.altitude_period().unwrap() - 0.02).abs() < 1e-9);
+        // A slow stream moves it.
+        feed_every(&mut t, ALTITUDE_GAPS, 0.25);
+        assert!((t.altitude_period().unwrap() - 0.25).abs() < 1e-9);
     }
 
     #[test]

@@ -77,6 +77,9 @@ pub enum ReleaseReason {
     /// a lost link, or socpilot itself stopping, would leave the vehicle
     /// flying the last set-point for too long.
     GuidedTimeoutTooLong,
+    /// Set-point mode, and the autopilot's altitude telemetry comes too
+    /// seldom for the altitude loop to hold the vehicle.
+    AltitudeTooSlow,
     /// Feed-forward would write a parameter the autopilot saves each time
     /// (PX4 has no bridge), and `thrust.feedforward.via` did not ask for it.
     StorageWear,
@@ -128,6 +131,7 @@ impl std::fmt::Display for ReleaseReason {
             Self::DoubleCompensation => "autopilot compensates sag",
             Self::GuidedTimeoutTooLong => "guided timeout too long",
             Self::StorageWear => "writes would wear storage",
+            Self::AltitudeTooSlow => "altitude telemetry slow",
             Self::Settling => "waiting for fault to clear",
             Self::ReleaseLimit => "too many releases",
         })
@@ -358,6 +362,9 @@ impl Pipeline {
         }
         if p.storage_wear {
             return Some(ReleaseReason::StorageWear);
+        }
+        if p.altitude_too_slow {
+            return Some(ReleaseReason::AltitudeTooSlow);
         }
         self.data_fault(inputs)
     }

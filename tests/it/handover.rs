@@ -447,3 +447,50 @@ fn the_fallback_is_the_pilots_previous_mode_unless_configured() {
         assert_eq!(rig.core.mode(), expected, "{fallback:?}");
     }
 }
+
+/// Altitude telemetry slower than the altitude loop can fly on (here a
+/// ground station turned GLOBAL_POSITION_INT down to 4 Hz): the override
+/// lets go, hands the vehicle to the pilot's mode, and says why; at 50 Hz
+/// again it may engage.
+#[test]
+fn slow_altitude_telemetry_releases_set_point_mode_and_says_why() {
+    let mut rig = Rig::new(|_| {}, 0.5);
+    rig.run(5.0);
+    assert!(rig.engaged());
+    let gcs = socpilot::link::ids::Identity::new(
+        socpilot::link::ids::SystemId::GCS,
+        socpilot::link::ids::ComponentId::MISSION_PLANNER,
+    );
+    let ap = rig.core.identity();
+    let interval = |ms| {
+        msgs::set_message_interval(
+            ap,
+            33,
+            msgs::MessageInterval::Every(std::time::Duration::from_millis(ms)),
+        )
+    };
+    let slow = interval(250);
+    let at = rig.t;
+    rig.core.handle(Seconds(rig.t), &gcs.header(), &slow);
+    rig.run(5.0);
+    assert!(!rig.engaged(), "still engaged on 4 Hz altitude");
+    let texts = rig.texts_since(at).concat();
+    assert!(
+        texts.contains("altitude at 4 Hz: set-point needs 7 Hz")
+            && texts.contains("override off: altitude telemetry slow"),
+        "{texts}"
+    );
+    assert!(
+        rig.mode_requests_since(at)
+            .iter()
+            .any(|(_, m)| *m == CopterMode::AltHold.custom_mode()),
+        "not handed to the pilot's mode"
+    );
+    // Said once, not on every tick.
+    assert_eq!(texts.matches("set-point needs").count(), 1, "{texts}");
+    let fast = interval(20);
+    rig.core.handle(Seconds(rig.t), &gcs.header(), &fast);
+    rig.core.set_mode(Seconds(rig.t), CopterMode::GuidedNoGps);
+    rig.run(6.0);
+    assert!(rig.engaged(), "not engaged again at 50 Hz");
+}
