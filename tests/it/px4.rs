@@ -329,6 +329,28 @@ fn mc_bat_scale_en_refuses_the_override_and_the_stream() {
     daemon.stop(&rig.runtime);
 }
 
+/// Feed-forward on PX4: there is no script to set MPC_THR_HOVER without
+/// saving it, and every PARAM_SET is saved, so socpilot refuses unless
+/// `thrust.feedforward.via = "param_set"` asks for it, says why, and sends
+/// no hover value at all, armed and flying.
+#[test]
+fn feed_forward_is_refused_on_px4_unless_param_set_is_asked_for() {
+    let rig = Rig::new(|_| {});
+    let daemon = rig.daemon(ThrustMode::Feedforward, |_| {});
+    assert!(
+        rig.heard(DEADLINE, "feed-forward refused: PX4 saves"),
+        "no STATUSTEXT saying why"
+    );
+    rig.wait_for_external_battery();
+    rig.take_off();
+    let hover = rig.gcs.wait_for(Duration::from_secs(3), |_, m| {
+        matches!(m, MavMessage::PARAM_SET(_))
+            || matches!(m, MavMessage::NAMED_VALUE_FLOAT(v) if &v.name[..] == b"SOCP_HOVER")
+    });
+    assert!(hover.is_none(), "a hover value sent: {hover:?}");
+    daemon.stop(&rig.runtime);
+}
+
 /// `thrust.enter_offboard`: socpilot asks for OFFBOARD itself after a
 /// second of its stream in AUTO.LOITER (not during the take-off), once:
 /// after the pilot's POSCTL it does not ask again.
