@@ -170,13 +170,8 @@ pub struct AltitudeController {
     apply: KbApplication,
     /// kI·∫e in output units (before kb).
     integral: f64,
-    /// Low-passed climb rate, m/s.
-    climb_rate: f64,
-    /// Last valid altitude, for the climb rate.
-    prev_altitude: Option<f64>,
-    /// Time since `prev_altitude` was measured, including updates whose
-    /// inputs were rejected, so the climb rate after a gap is not inflated.
-    since_prev_s: f64,
+    /// The climb rate feeding the D term (the autopilot's, when given).
+    climb: ClimbDerivative,
     output: f64,
     /// Output the next valid update must reproduce (set by `reset`).
     pending_reset: Option<f64>,
@@ -191,9 +186,7 @@ impl AltitudeController {
             config: *config,
             apply,
             integral: 0.0,
-            climb_rate: 0.0,
-            prev_altitude: None,
-            since_prev_s: 0.0,
+            climb: ClimbDerivative::default(),
             output: bound(config.kff, config.output_min, config.output_max),
             pending_reset: None,
         }
@@ -227,35 +220,17 @@ impl AltitudeController {
     ) -> f64 {
         let dt = elapsed(dt_s);
         if !(setpoint_m.is_finite() && altitude_m.is_finite() && kb.is_finite() && kb > 0.0) {
-            self.since_prev_s = add_time(self.since_prev_s, dt);
+            self.climb = self.climb.waited(dt);
             return self.output;
         }
         let cfg = self.config;
-        let since_prev = add_time(self.since_prev_s, dt);
-
-        // Derivative on the measurement, low-passed.
-        let (mut climb_rate, mut prev_altitude, mut since_prev_s) =
-            (self.climb_rate, self.prev_altitude, since_prev);
-        match self.prev_altitude {
-            None => {
-                prev_altitude = Some(altitude_m);
-                since_prev_s = 0.0;
-            }
-            Some(prev) if since_prev > 0.0 => {
-                let raw = (altitude_m - prev) / since_prev;
-                let tau = 1.0 / (2.0 * std::f64::consts::PI * cfg.derivative_filter_hz);
-                let alpha = since_prev / (tau + since_prev);
-                climb_rate += alpha * (raw - climb_rate);
-                prev_altitude = Some(altitude_m);
-                since_prev_s = 0.0;
-            }
-            // No time since the last measurement: keep it and its time.
-            Some(_) => {}
-        }
-
+        let mut climb = self
+            .climb
+            .advanced(altitude_m, dt, cfg.derivative_filter_hz);
         if let Some(rate) = climb_mps.filter(|r| r.is_finite()) {
-            climb_rate = rate;
+            climb.rate = rate;
         }
+        let climb_rate = climb.rate;
         let e = setpoint_m - altitude_m;
         let p = cfg.kp * e;
         let d = -cfg.kd * climb_rate;
@@ -282,12 +257,10 @@ impl AltitudeController {
         let u = self.combine(p, integral, d, kb);
         if !(u.is_finite() && integral.is_finite() && climb_rate.is_finite()) {
             // Only reachable through overflow on absurd inputs: hold.
-            self.since_prev_s = since_prev;
+            self.climb = self.climb.waited(dt);
             return self.output;
         }
-        self.climb_rate = climb_rate;
-        self.prev_altitude = prev_altitude;
-        self.since_prev_s = since_prev_s;
+        self.climb = climb;
         self.integral = integral;
         self.pending_reset = None;
         self.output = bound(u, cfg.output_min, cfg.output_max);
@@ -307,9 +280,7 @@ impl AltitudeController {
     pub fn reset(&mut self, initial_output: f64) {
         let cfg = self.config;
         self.integral = 0.0;
-        self.climb_rate = 0.0;
-        self.prev_altitude = None;
-        self.since_prev_s = 0.0;
+        self.climb = ClimbDerivative::default();
         if initial_output.is_finite() {
             self.output = bound(initial_output, cfg.output_min, cfg.output_max);
             self.pending_reset = Some(initial_output);
@@ -330,13 +301,65 @@ impl AltitudeController {
 
     /// The low-passed climb rate in m/s that feeds the D term.
     pub fn climb_rate(&self) -> f64 {
-        self.climb_rate
+        self.climb.rate
     }
 
     fn combine(&self, p: f64, i: f64, d: f64, kb: f64) -> f64 {
         match self.apply {
             KbApplication::Output => (p + i + d + self.config.kff) * kb,
             KbApplication::Feedforward => p + i + d + self.config.kff * kb,
+        }
+    }
+}
+
+/// The altitude's derivative through a first-order low-pass, for a loop
+/// without the autopilot's climb rate. The time since the last altitude
+/// counts the updates whose inputs were rejected too, so the rate after a
+/// gap is the true average rate, not inflated.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub(crate) struct ClimbDerivative {
+    /// The low-passed climb rate, m/s.
+    pub(crate) rate: f64,
+    /// The last altitude taken, m.
+    prev: Option<f64>,
+    /// Seconds since it was.
+    since_s: f64,
+}
+
+impl ClimbDerivative {
+    /// The state after `dt` seconds without an altitude.
+    pub(crate) fn waited(self, dt: f64) -> Self {
+        Self {
+            since_s: add_time(self.since_s, dt),
+            ..self
+        }
+    }
+
+    /// The state after `dt` seconds and the altitude `altitude_m`, through
+    /// a low-pass at `cutoff_hz`. With no time since the last altitude the
+    /// last one (and its time) is kept.
+    pub(crate) fn advanced(self, altitude_m: f64, dt: f64, cutoff_hz: f64) -> Self {
+        let since = add_time(self.since_s, dt);
+        match self.prev {
+            None => Self {
+                prev: Some(altitude_m),
+                since_s: 0.0,
+                ..self
+            },
+            Some(prev) if since > 0.0 => {
+                let raw = (altitude_m - prev) / since;
+                let tau = 1.0 / (2.0 * std::f64::consts::PI * cutoff_hz);
+                let alpha = since / (tau + since);
+                Self {
+                    rate: self.rate + alpha * (raw - self.rate),
+                    prev: Some(altitude_m),
+                    since_s: 0.0,
+                }
+            }
+            Some(_) => Self {
+                since_s: since,
+                ..self
+            },
         }
     }
 }

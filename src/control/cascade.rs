@@ -22,6 +22,7 @@
 
 use serde::{Deserialize, Serialize};
 
+use super::altitude::ClimbDerivative;
 use super::compensator::KbApplication;
 use super::limit::{bound, elapsed};
 use super::shaping::{shape_pos_vel_accel, sqrt_controller, update_pos_vel_accel};
@@ -110,9 +111,8 @@ pub struct CascadeController {
     hover: Option<f64>,
     /// Output the next valid update must reproduce (set by `reset`).
     pending_reset: Option<f64>,
-    /// The climb rate when derived from the altitude: (rate, last altitude,
-    /// seconds since it).
-    derived: (f64, Option<f64>, f64),
+    /// The climb rate when derived from the altitude.
+    derived: ClimbDerivative,
     output: f64,
     /// The acceleration asked for in the last update, m/s².
     accel_target: f64,
@@ -139,7 +139,7 @@ impl CascadeController {
             integral: 0.0,
             hover: None,
             pending_reset: None,
-            derived: (0.0, None, 0.0),
+            derived: ClimbDerivative::default(),
             output: output_min,
             accel_target: 0.0,
         }
@@ -153,7 +153,7 @@ impl CascadeController {
         self.setpoint = None;
         self.integral = 0.0;
         self.hover = None;
-        self.derived = (0.0, None, 0.0);
+        self.derived = ClimbDerivative::default();
         self.accel_target = 0.0;
         if initial_output.is_finite() {
             self.output = bound(initial_output, self.output_min, self.output_max);
@@ -206,12 +206,16 @@ impl CascadeController {
         kb: f64,
     ) -> f64 {
         let dt = elapsed(dt_s);
-        let derived = self.derive_climb(altitude_m, dt);
         if !(setpoint_m.is_finite() && altitude_m.is_finite() && kb.is_finite() && kb > 0.0) {
+            self.derived = self.derived.waited(dt);
             return self.output;
         }
-        self.derived = derived;
-        let climb = climb_mps.filter(|c| c.is_finite()).unwrap_or(derived.0);
+        self.derived = self
+            .derived
+            .advanced(altitude_m, dt, self.derivative_filter_hz);
+        let climb = climb_mps
+            .filter(|c| c.is_finite())
+            .unwrap_or(self.derived.rate);
         let c = self.config;
         let (mut pos, mut vel, mut acc) = self.path.unwrap_or((altitude_m, climb, 0.0));
         if self.path.is_some() && dt > 0.0 {
@@ -299,26 +303,6 @@ impl CascadeController {
         match self.apply {
             KbApplication::Output => kb * (1.0 + a / G),
             KbApplication::Feedforward => kb + a / G,
-        }
-    }
-
-    /// The altitude's low-passed derivative after a new altitude (the
-    /// state to keep when the update is valid).
-    fn derive_climb(&self, altitude_m: f64, dt: f64) -> (f64, Option<f64>, f64) {
-        let (rate, prev, since) = self.derived;
-        let since = (since + dt).min(f64::MAX);
-        if !altitude_m.is_finite() {
-            return (rate, prev, since);
-        }
-        match prev {
-            None => (0.0, Some(altitude_m), 0.0),
-            Some(p) if since > 0.0 => {
-                let raw = (altitude_m - p) / since;
-                let tau = 1.0 / (2.0 * std::f64::consts::PI * self.derivative_filter_hz);
-                let alpha = since / (tau + since);
-                (rate + alpha * (raw - rate), Some(altitude_m), 0.0)
-            }
-            Some(_) => (rate, prev, since),
         }
     }
 }
