@@ -37,8 +37,9 @@ const G: f64 = 9.80665;
 /// stands in for its acceleration PID. The gains were chosen in the
 /// simulator's step test, where the altitude is a noisy barometer: stiffer
 /// position and climb-rate loops follow the path closely enough that the
-/// noise moves a step's error less, and they keep a phase margin of about
-/// 40° against 0.1 s of link and motor delay at 20 Hz.
+/// noise moves a step's error less. They flew the same steps at
+/// `thrust.rate_hz` 20 as at 50, and on altitude telemetry down to 6.7 Hz
+/// (below it set-point mode does not engage).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct CascadeConfig {
