@@ -90,6 +90,22 @@ fn fixture() -> &'static Fixture {
     })
 }
 
+/// `calibrate flight` of a fixture hover (two packs in parallel on
+/// `profile`) with `extra` options; its standard output.
+fn calibrate_hover(log: &Path, profile: &Path, extra: &[&str]) -> String {
+    let mut args = vec![
+        "calibrate",
+        "flight",
+        arg(log),
+        "--profile",
+        arg(profile),
+        "--parallel",
+        "2",
+    ];
+    args.extend_from_slice(extra);
+    ok(&args)
+}
+
 fn json(text: &str) -> serde_json::Value {
     serde_json::from_str(text.trim()).unwrap_or_else(|e| panic!("{e}: {text}"))
 }
@@ -170,18 +186,11 @@ fn a_calm_hover_gives_the_simulated_kb_within_0_005() {
     let f = fixture();
     let (log, profile) = (f.path("calm.csv"), f.path("calm.toml"));
     let out = f.path("calm-kb.toml");
-    let fit = json(&ok(&[
-        "calibrate",
-        "flight",
-        arg(&log),
-        "--profile",
-        arg(&profile),
-        "--parallel",
-        "2",
-        "--json",
-        "-o",
-        arg(&out),
-    ]));
+    let fit = json(&calibrate_hover(
+        &log,
+        &profile,
+        &["--json", "-o", arg(&out)],
+    ));
     let (lo, hi) = (
         num(&fit["kb"]["soc_range"][0]),
         num(&fit["kb"]["soc_range"][1]),
@@ -222,18 +231,9 @@ fn a_sitl_motor_hover_gives_its_kb_through_the_thrust_curve() {
     let f = fixture();
     let (log, profile) = (f.path("sitl.csv"), f.path("calm.toml"));
     let fit_with = |extra: &[&str]| {
-        let mut args = vec![
-            "calibrate",
-            "flight",
-            arg(&log),
-            "--profile",
-            arg(&profile),
-            "--parallel",
-            "2",
-            "--json",
-        ];
+        let mut args = vec!["--json"];
         args.extend_from_slice(extra);
-        json(&ok(&args))
+        json(&calibrate_hover(&log, &profile, &args))
     };
     let curve = fit_with(&["--expo", "0.65", "--spin-min", "0.15", "--spin-max", "0.95"]);
     let err = truth_error(&log, &curve, 2.0);
@@ -259,17 +259,7 @@ fn a_gusty_hover_gives_it_within_0_05_and_draws_the_fit() {
     let f = fixture();
     let (log, profile) = (f.path("gusty.csv"), f.path("gusty.toml"));
     let fig = f.path("gusty.svg");
-    let text = ok(&[
-        "calibrate",
-        "flight",
-        arg(&log),
-        "--profile",
-        arg(&profile),
-        "--parallel",
-        "2",
-        "--plot",
-        arg(&fig),
-    ]);
+    let text = calibrate_hover(&log, &profile, &["--plot", arg(&fig)]);
     for what in [
         "steady hover samples",
         "left out:",
