@@ -74,7 +74,7 @@ pub use battery::PX4_SCALE_RANGE;
 pub use commands::{RC_THROTTLE_MAX_US, RC_THROTTLE_MIN_US};
 pub use modes::{LANDED_ALTITUDE_M, LANDED_CLIMB_MPS};
 pub use motors::{BATTERY_FILTER_HZ, HOVER_LEARN_TC_S, HOVER_RANGE, POSCONTROL_THROTTLE_CUTOFF_HZ};
-pub use params::{AP_MODEL_ARDUCOPTER, AP_MODEL_CLASSIC, AutopilotParams};
+pub use params::{AP_MODEL_ARDUCOPTER, AP_MODEL_CLASSIC, AutopilotParams, ScriptParams};
 pub use power_module::PowerModuleModel;
 pub use px4::{
     ExternalBattery, Firmware, WARNING_CRITICAL, WARNING_EMERGENCY, WARNING_LOW, WARNING_NONE,

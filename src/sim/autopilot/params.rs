@@ -152,6 +152,59 @@ pub struct AutopilotParams {
     pub mis_takeoff_alt_m: f64,
     /// MPC_LAND_SPEED (PX4): AUTO.LAND's descent rate, m/s. Default 0.7.
     pub mpc_land_speed_mps: f64,
+    /// BATT_MONITOR (ArduPilot): the battery monitor's backend: 4 analog
+    /// voltage and current (default: the fake's power module), 29 the
+    /// scripting backend that socpilot's script feeds.
+    pub batt_monitor: u8,
+    /// BATT_LOW_VOLT (ArduPilot): low failsafe pack voltage, V. Default 10.5
+    /// (ArduPilot's).
+    pub batt_low_volt: f64,
+    /// BATT_CRT_VOLT (ArduPilot): critical failsafe pack voltage, V; 0 off
+    /// (default).
+    pub batt_crt_volt: f64,
+    /// BATT_LOW_MAH (ArduPilot): low failsafe remaining mAh; 0 off (default).
+    pub batt_low_mah: f64,
+    /// BATT_CRT_MAH (ArduPilot): critical failsafe remaining mAh; 0 off
+    /// (default).
+    pub batt_crt_mah: f64,
+    /// BATT_FS_LOW_ACT (ArduCopter): 0 none (default), 1 land, 2 RTL, 3
+    /// SmartRTL or RTL, 4 SmartRTL or land, 5 terminate, 6 auto DO_LAND_START
+    /// or RTL, 7 brake or land.
+    pub batt_fs_low_act: u8,
+    /// BATT_FS_CRT_ACT (ArduCopter): as BATT_FS_LOW_ACT, for critical.
+    /// Default 0.
+    pub batt_fs_crt_act: u8,
+    /// BATT_FS_VOLTSRC (ArduPilot): 0 raw voltage (default), 1 sag-corrected.
+    pub batt_fs_voltsrc: u8,
+    /// BATT_LOW_TIMER (ArduPilot): seconds the voltage must stay below a
+    /// threshold before the failsafe triggers. Default 10.
+    pub batt_low_timer_s: f64,
+    /// BATT_ARM_VOLT (ArduPilot): arming refused below this voltage; 0 off
+    /// (default).
+    pub batt_arm_volt: f64,
+    /// BATT_ARM_MAH (ArduPilot): arming refused below this remaining mAh; 0
+    /// off (default).
+    pub batt_arm_mah: f64,
+    /// SCR_ENABLE (ArduPilot): scripting on. Default 1 in the fake, whose
+    /// SD card holds socpilot's script whenever `hover_bridge` is set.
+    pub scr_enable: u8,
+    /// The script's own parameters (SOCP_*), present only while it runs.
+    pub socp: ScriptParams,
+    /// COM_FLTT_LOW_ACT (PX4): the remaining-flight-time failsafe's action:
+    /// 0 none, 1 warning, 3 return (default, PX4's).
+    pub com_fltt_low_act: u8,
+    /// COM_RC_IN_MODE (PX4): 0 RC only (default), 1 MAVLink joystick only,
+    /// 2 either with fallback, 3 either, 4 stick input disabled.
+    pub com_rc_in_mode: u8,
+    /// COM_SPOOLUP_TIME (PX4): after arming, an unhealthy battery disarms
+    /// for this long instead of only warning, s. Default 1.
+    pub com_spoolup_time_s: f64,
+    /// MAV_0_FORWARD (PX4): forwarding on instance 0 (the telemetry radio).
+    /// Default 1 (PX4's).
+    pub mav_0_forward: u8,
+    /// MAV_1_FORWARD (PX4): forwarding on instance 1 (the companion).
+    /// Default 0 (PX4's).
+    pub mav_1_forward: u8,
     /// SIM_ALT_P: altitude loop, thrust per metre. Default 0.12.
     pub alt_p: f64,
     /// SIM_ALT_I: thrust per metre·second. Default 0.03.
@@ -216,10 +269,66 @@ impl Default for AutopilotParams {
             com_low_bat_act: 0,
             mis_takeoff_alt_m: 2.5,
             mpc_land_speed_mps: 0.7,
+            batt_monitor: 4,
+            batt_low_volt: 10.5,
+            batt_crt_volt: 0.0,
+            batt_low_mah: 0.0,
+            batt_crt_mah: 0.0,
+            batt_fs_low_act: 0,
+            batt_fs_crt_act: 0,
+            batt_fs_voltsrc: 0,
+            batt_low_timer_s: 10.0,
+            batt_arm_volt: 0.0,
+            batt_arm_mah: 0.0,
+            scr_enable: 1,
+            socp: ScriptParams::default(),
+            com_fltt_low_act: 3,
+            com_rc_in_mode: 0,
+            com_spoolup_time_s: 1.0,
+            mav_0_forward: 1,
+            mav_1_forward: 0,
             alt_p: 0.12,
             alt_i: 0.03,
             alt_d: 0.08,
             alt_imax: 0.2,
+        }
+    }
+}
+
+/// The parameters socpilot's ArduPilot script adds (table key 87, prefix
+/// SOCP_), with the script's defaults.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ScriptParams {
+    /// SOCP_ENABLE: 0 hands nothing over. Default 1.
+    pub enable: u8,
+    /// SOCP_BATT: the ArduPilot battery instance fed (1 = BATT_). Default 1.
+    pub batt: u8,
+    /// SOCP_SYSID: socpilot's system id; 0 (default) the vehicle's own.
+    pub sysid: u8,
+    /// SOCP_COMPID: socpilot's battery component. Default 180.
+    pub compid: u8,
+    /// SOCP_MAV_ID: the BATTERY_STATUS id taken; -1 any. Default 0.
+    pub mav_id: i16,
+    /// SOCP_TIMEOUT: ms without a message before the battery is unhealthy.
+    /// Default 3000.
+    pub timeout_ms: f64,
+    /// SOCP_MAH_SRC: 0 consumed mAh from SOC (default), 1 socpilot's count.
+    pub mah_src: u8,
+    /// SOCP_HOVER: 1 applies socpilot's hover feed-forward (default).
+    pub hover: u8,
+}
+
+impl Default for ScriptParams {
+    fn default() -> Self {
+        Self {
+            enable: 1,
+            batt: 1,
+            sysid: 0,
+            compid: 180,
+            mav_id: 0,
+            timeout_ms: 3000.0,
+            mah_src: 0,
+            hover: 1,
         }
     }
 }
@@ -262,6 +371,8 @@ struct ParamSpec {
     max: f64,
     get: fn(&AutopilotParams) -> f64,
     set: fn(&mut AutopilotParams, f64),
+    /// One of socpilot's script's (SOCP_*): listed only while it runs.
+    script: bool,
 }
 
 const REAL: MavParamType = MavParamType::MAV_PARAM_TYPE_REAL32;
@@ -284,6 +395,7 @@ impl ParamSpec {
             max,
             get,
             set,
+            script: false,
         }
     }
 }
@@ -311,6 +423,34 @@ macro_rules! param {
             |p| f64::from(p.$field),
             |p, v| p.$field = v as $int,
         )
+    };
+}
+
+/// One [`ParamSpec`] of socpilot's script's table ([`ScriptParams`]).
+macro_rules! script {
+    ($id:expr, $type:expr, $range:expr, $field:ident) => {
+        ParamSpec {
+            script: true,
+            ..ParamSpec::new(
+                $id,
+                $type,
+                $range,
+                |p| p.socp.$field,
+                |p, v| p.socp.$field = v,
+            )
+        }
+    };
+    ($id:expr, $type:expr, $range:expr, $field:ident as $int:ty) => {
+        ParamSpec {
+            script: true,
+            ..ParamSpec::new(
+                $id,
+                $type,
+                $range,
+                |p| f64::from(p.socp.$field),
+                |p, v| p.socp.$field = v as $int,
+            )
+        }
     };
 }
 
@@ -372,6 +512,35 @@ const PARAMS: &[ParamSpec] = &[
     param!(ParamId::known("COM_LOW_BAT_ACT"), INT32, (0.0, 3.0), com_low_bat_act as u8),
     param!(ParamId::known("MIS_TAKEOFF_ALT"), REAL, (0.0, 80.0), mis_takeoff_alt_m),
     param!(ParamId::known("MPC_LAND_SPEED"), REAL, (0.6, 3.0), mpc_land_speed_mps),
+    param!(ParamId::known("BATT_MONITOR"), INT8, (0.0, 40.0), batt_monitor as u8),
+    param!(ParamId::known("BATT_LOW_VOLT"), REAL, (0.0, 120.0), batt_low_volt),
+    param!(ParamId::known("BATT_CRT_VOLT"), REAL, (0.0, 120.0), batt_crt_volt),
+    param!(ParamId::known("BATT_LOW_MAH"), REAL, (0.0, 1_000_000.0), batt_low_mah),
+    param!(ParamId::known("BATT_CRT_MAH"), REAL, (0.0, 1_000_000.0), batt_crt_mah),
+    param!(ParamId::known("BATT_FS_LOW_ACT"), INT8, (0.0, 7.0), batt_fs_low_act as u8),
+    param!(ParamId::known("BATT_FS_CRT_ACT"), INT8, (0.0, 7.0), batt_fs_crt_act as u8),
+    param!(ParamId::known("BATT_FS_VOLTSRC"), INT8, (0.0, 1.0), batt_fs_voltsrc as u8),
+    param!(ParamId::known("BATT_LOW_TIMER"), INT8, (0.0, 120.0), batt_low_timer_s),
+    param!(ParamId::known("BATT_ARM_VOLT"), REAL, (0.0, 120.0), batt_arm_volt),
+    param!(ParamId::known("BATT_ARM_MAH"), INT32, (0.0, 1_000_000.0), batt_arm_mah),
+    param!(ParamId::known("SCR_ENABLE"), INT8, (0.0, 2.0), scr_enable as u8),
+    param!(ParamId::known("COM_FLTT_LOW_ACT"), INT32, (0.0, 3.0), com_fltt_low_act as u8),
+    param!(ParamId::known("COM_RC_IN_MODE"), INT32, (0.0, 4.0), com_rc_in_mode as u8),
+    param!(ParamId::known("COM_SPOOLUP_TIME"), REAL, (0.0, 30.0), com_spoolup_time_s),
+    param!(ParamId::known("MAV_0_FORWARD"), INT32, (0.0, 1.0), mav_0_forward as u8),
+    param!(ParamId::known("MAV_1_FORWARD"), INT32, (0.0, 1.0), mav_1_forward as u8),
+    // PX4's names for what the fake keeps under the generic ones.
+    param!(ParamId::known("BAT1_N_CELLS"), INT32, (1.0, 14.0), bat_n_cells as u8),
+    param!(ParamId::known("BAT1_CAPACITY"), REAL, (1.0, 1_000_000.0), batt_capacity_mah),
+    // socpilot's script's table, present only while the script runs.
+    script!(ParamId::known("SOCP_ENABLE"), INT8, (0.0, 1.0), enable as u8),
+    script!(ParamId::known("SOCP_BATT"), INT8, (1.0, 16.0), batt as u8),
+    script!(ParamId::known("SOCP_SYSID"), INT16, (0.0, 255.0), sysid as u8),
+    script!(ParamId::known("SOCP_COMPID"), INT16, (1.0, 255.0), compid as u8),
+    script!(ParamId::known("SOCP_MAV_ID"), INT16, (-1.0, 255.0), mav_id as i16),
+    script!(ParamId::known("SOCP_TIMEOUT"), INT32, (100.0, 600_000.0), timeout_ms),
+    script!(ParamId::known("SOCP_MAH_SRC"), INT8, (0.0, 1.0), mah_src as u8),
+    script!(ParamId::known("SOCP_HOVER"), INT8, (0.0, 1.0), hover as u8),
 ];
 
 impl AutopilotParams {
@@ -426,20 +595,40 @@ fn spec(id: &ParamId) -> Option<&'static ParamSpec> {
 /// The parameter protocol: PARAM_REQUEST_LIST, PARAM_REQUEST_READ and
 /// PARAM_SET, each answered with PARAM_VALUE.
 impl AutopilotCore {
+    /// Whether socpilot's script runs (ArduCopter with scripting on and the
+    /// script installed): its SOCP_* parameters exist only then.
+    pub fn script_runs(&self) -> bool {
+        self.config.hover_bridge && self.px4.is_none() && self.params.scr_enable != 0
+    }
+
+    /// The table indices of the parameters it has now, in list order.
+    fn listed(&self) -> Vec<usize> {
+        let script = self.script_runs();
+        (0..PARAMS.len())
+            .filter(|&i| script || !PARAMS[i].script)
+            .collect()
+    }
+
     /// Every parameter, in table order.
     pub(super) fn param_list(&self) -> Vec<MavMessage> {
-        (0..PARAMS.len()).map(|i| self.param_value_msg(i)).collect()
+        let listed = self.listed();
+        (0..listed.len())
+            .map(|wire| self.param_value_msg(&listed, wire))
+            .collect()
     }
 
     /// The parameter asked for by index, or by name when the index is
     /// negative; nothing if there is no such parameter.
     pub(super) fn param_read(&self, r: &PARAM_REQUEST_READ_DATA) -> Vec<MavMessage> {
-        let index = if r.param_index >= 0 {
-            Some(r.param_index as usize).filter(|&i| i < PARAMS.len())
+        let listed = self.listed();
+        let wire = if r.param_index >= 0 {
+            Some(r.param_index as usize).filter(|&i| i < listed.len())
         } else {
-            ParamId::from_wire(&r.param_id).and_then(|id| index_of(&id))
+            ParamId::from_wire(&r.param_id).and_then(|id| wire_index(&listed, &id))
         };
-        index.map(|i| self.param_value_msg(i)).into_iter().collect()
+        wire.map(|w| self.param_value_msg(&listed, w))
+            .into_iter()
+            .collect()
     }
 
     /// Sets a parameter and echoes the value it holds then (the old one if
@@ -448,10 +637,12 @@ impl AutopilotCore {
         let Some(id) = ParamId::from_wire(&s.param_id) else {
             return Vec::new();
         };
-        let Some(index) = index_of(&id) else {
+        let listed = self.listed();
+        let Some(wire) = wire_index(&listed, &id) else {
             tracing::debug!(%id, "PARAM_SET of an unknown parameter: no echo");
             return Vec::new();
         };
+        let index = listed[wire];
         let before = (PARAMS[index].get)(&self.params);
         match self.params.set(&id, f64::from(s.param_value)) {
             // ArduPilot saves a PARAM_SET that changes the stored value.
@@ -459,19 +650,31 @@ impl AutopilotCore {
             Ok(_) => {}
             Err(e) => tracing::debug!("{e}; echoing the old value"),
         }
-        vec![self.param_value_msg(index)]
+        // SCR_ENABLE can add or remove the script's table (the real one
+        // needs a reboot; the fake applies it at once).
+        let listed = self.listed();
+        wire_index(&listed, &id)
+            .map(|w| self.param_value_msg(&listed, w))
+            .into_iter()
+            .collect()
     }
 
-    fn param_value_msg(&self, index: usize) -> MavMessage {
-        let s = &PARAMS[index];
+    fn param_value_msg(&self, listed: &[usize], wire: usize) -> MavMessage {
+        let s = &PARAMS[listed[wire]];
         MavMessage::PARAM_VALUE(PARAM_VALUE_DATA {
             param_value: (s.get)(&self.params) as f32,
-            param_count: PARAMS.len() as u16,
-            param_index: index as u16,
+            param_count: listed.len() as u16,
+            param_index: wire as u16,
             param_id: s.id.to_wire(),
             param_type: s.param_type,
         })
     }
+}
+
+/// Where the parameter `id` is in the `listed` table indices.
+fn wire_index(listed: &[usize], id: &ParamId) -> Option<usize> {
+    let index = index_of(id)?;
+    listed.iter().position(|&i| i == index)
 }
 
 #[cfg(test)]
@@ -594,6 +797,64 @@ mod tests {
             rig.core.set_param(&msgs::params::MOT_BAT_VOLT_MAX, 16.8),
             Ok(16.8)
         );
+    }
+
+    /// The SOCP_* names a parameter list holds.
+    fn script_names(list: &[MavMessage]) -> Vec<String> {
+        list.iter()
+            .filter_map(|m| match m {
+                MavMessage::PARAM_VALUE(v) => ParamId::from_wire(&v.param_id),
+                _ => None,
+            })
+            .map(|id| id.to_string())
+            .filter(|n| n.starts_with("SOCP_"))
+            .collect()
+    }
+
+    #[test]
+    fn the_scripts_table_exists_only_while_the_script_runs() {
+        let mut rig = Rig::new();
+        let list = rig.send(GCS, msgs::param_request_list(AP));
+        assert_eq!(script_names(&list).len(), 8, "ArduCopter with the script");
+        // Scripting off: the table is gone, indices stay dense.
+        let off = rig.send(GCS, set_param("SCR_ENABLE", 0.0));
+        assert!(script_names(&off).is_empty());
+        let list = rig.send(GCS, msgs::param_request_list(AP));
+        assert!(script_names(&list).is_empty());
+        assert_eq!(list.len(), PARAMS.len() - 8);
+        for (i, m) in list.iter().enumerate() {
+            let MavMessage::PARAM_VALUE(v) = m else {
+                panic!("{m:?}")
+            };
+            assert_eq!(
+                (usize::from(v.param_index), v.param_count),
+                (i, list.len() as u16)
+            );
+        }
+        assert!(
+            rig.send(GCS, set_param("SOCP_TIMEOUT", 5000.0)).is_empty(),
+            "no such parameter now: no echo"
+        );
+        // PX4 has no script.
+        let mut px4 = Rig::px4(AutopilotParams::default());
+        let list = px4.send(GCS, msgs::param_request_list(AP));
+        assert!(script_names(&list).is_empty());
+        let names: Vec<String> = list
+            .iter()
+            .filter_map(|m| match m {
+                MavMessage::PARAM_VALUE(v) => ParamId::from_wire(&v.param_id),
+                _ => None,
+            })
+            .map(|id| id.to_string())
+            .collect();
+        for wanted in [
+            "COM_FLTT_LOW_ACT",
+            "BAT1_N_CELLS",
+            "BAT1_CAPACITY",
+            "MAV_1_FORWARD",
+        ] {
+            assert!(names.iter().any(|n| n == wanted), "{wanted}");
+        }
     }
 
     #[test]
