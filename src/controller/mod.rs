@@ -34,7 +34,7 @@ mod spikes;
 use mavlink::MavHeader;
 use mavlink::dialects::common::{MavCmd, MavMessage, MavResult, MavSeverity};
 
-use crate::battery::estimator::{ChargeState, Estimate, Estimator, Faults};
+use crate::battery::estimator::{ChargeState, Estimate, Estimator, Faults, SocStatus};
 use crate::config::SensorSource;
 use crate::config::Settings;
 use crate::control::{Command, FeedforwardVia, ThrustMode};
@@ -902,8 +902,25 @@ impl Controller {
     }
 
     /// BATTERY_STATUS from the battery component, and kb as a named value.
+    ///
+    /// Nothing goes out while the SOC is not known (no usable sample yet,
+    /// or the first seconds of rest at boot): MAVLink's "unknown"
+    /// (`battery_remaining = -1`) is what PX4 decodes as −1 %, an
+    /// emergency that powers a disarmed vehicle off 60 s later and cannot
+    /// be taken back. Without the message the autopilot has no battery
+    /// (PX4: none published, unhealthy after 5 s; ArduPilot's script: the
+    /// instance stays unhealthy), which refuses arming and trips nothing.
+    /// SOCP_KB still goes out.
     pub fn battery_status(&self, now: Seconds, out: &mut Vec<Action>) {
         let estimate = self.reported_estimate();
+        if !soc_known(&estimate) {
+            self.send(
+                self.companion,
+                telemetry::kb_value(self.time_boot_ms(now), self.pipeline.kb()),
+                out,
+            );
+            return;
+        }
         let report = BatteryReport {
             id: self.settings.config.mavlink.battery_id,
             estimate: &estimate,
@@ -951,6 +968,12 @@ impl Controller {
 /// When the data count as stale: the configured limit, but at least five
 /// periods of the autopilot's SYS_STATUS when that is the sensor (datagrams
 /// arrive with jitter).
+/// Whether `e` carries a state of charge worth sending: an estimate has
+/// started and its SOC is a number.
+fn soc_known(e: &Estimate) -> bool {
+    e.status != SocStatus::Unknown && e.soc.0.is_finite()
+}
+
 fn stale_limit_s(settings: &Settings) -> f64 {
     let configured = settings.config.safety.stale_after_ms as f64 / 1000.0;
     match settings.config.sensor.source {

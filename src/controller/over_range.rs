@@ -118,7 +118,7 @@ impl OverRange {
 
 #[cfg(test)]
 mod tests {
-    use mavlink::dialects::common::{MavBatteryChargeState, MavMessage, MavSeverity};
+    use mavlink::dialects::common::{MavMessage, MavSeverity};
 
     use super::*;
     use crate::config::Config;
@@ -240,12 +240,14 @@ mod tests {
     }
 
     #[test]
-    fn the_controller_says_it_by_statustext_and_battery_status_stays_failed() {
+    fn the_controller_says_it_by_statustext_and_sends_no_battery_status() {
         let mut c = Controller::new(Config::defaults(), Seconds(0.0));
         let mut actions = Vec::new();
         // 10 s of samples at 100 Hz, all at full scale, and control ticks at
-        // 10 Hz, with BATTERY_STATUS once a second.
-        let mut failed = 0;
+        // 10 Hz, with BATTERY_STATUS due once a second. No sample was ever
+        // usable, so the SOC is not known: nothing is sent (an "unknown"
+        // would read as an emergency to PX4), and the STATUSTEXT says why.
+        let mut sent = 0;
         for k in 1..=1000u32 {
             let t = f64::from(k) / 100.0;
             c.on_sample(&sample(t, 1023, GOOD.1));
@@ -255,23 +257,21 @@ mod tests {
             if k % 100 == 0 && t > 5.0 {
                 let mut out = Vec::new();
                 c.battery_status(Seconds(t), &mut out);
-                for a in &out {
-                    if let Action::Send {
-                        msg: MavMessage::BATTERY_STATUS(b),
-                        ..
-                    } = a
-                    {
-                        assert_eq!(
-                            b.charge_state,
-                            MavBatteryChargeState::MAV_BATTERY_CHARGE_STATE_FAILED,
-                            "at {t} s: {b:?}"
-                        );
-                        failed += 1;
-                    }
-                }
+                sent += out
+                    .iter()
+                    .filter(|a| {
+                        matches!(
+                            a,
+                            Action::Send {
+                                msg: MavMessage::BATTERY_STATUS(_),
+                                ..
+                            }
+                        )
+                    })
+                    .count();
             }
         }
-        assert_eq!(failed, 5);
+        assert_eq!(sent, 0);
         assert_eq!(c.over_range_samples(), 1000);
         let said: Vec<_> = joined(&actions)
             .into_iter()

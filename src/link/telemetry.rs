@@ -381,7 +381,7 @@ pub const STATUSTEXT_MAX_CHUNKS: usize = 256;
 /// Hands out STATUSTEXT `id`s for multi-chunk texts: unique (wrapping),
 /// never 0, which means "a single chunk". The daemon keeps one per
 /// component.
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
 pub struct StatusTextIds {
     last: u16,
 }

@@ -107,6 +107,11 @@ impl Battery {
         self.energy_hj
     }
 
+    /// The filtered current, A.
+    pub(super) fn filtered_a(&self) -> f64 {
+        self.filtered_a
+    }
+
     /// Remaining charge of a `capacity_mah` pack, %.
     pub(super) fn soc_pct(&self, capacity_mah: f64) -> f64 {
         (100.0 - self.consumed_mah / capacity_mah * 100.0).clamp(0.0, 100.0)

@@ -57,7 +57,7 @@ impl AutopilotCore {
         let Some(sender) = Identity::of_sender(header) else {
             return Vec::new();
         };
-        if sender == me || !me.is_addressed_by(msg) {
+        if sender == me || !me.is_addressed_by(msg) || self.powered_off() {
             return Vec::new();
         }
         #[allow(deprecated)] // SET_MODE: superseded, but still sent by GCSs
@@ -89,6 +89,10 @@ impl AutopilotCore {
             }
             MavMessage::BATTERY_STATUS(b) => {
                 self.px4_battery_status(now, sender, b);
+                Vec::new()
+            }
+            MavMessage::MANUAL_CONTROL(_) => {
+                self.px4_manual_control(now);
                 Vec::new()
             }
             MavMessage::RC_CHANNELS_OVERRIDE(o) => {

@@ -178,6 +178,10 @@ pub struct AutopilotConfig {
     pub hover_bridge: bool,
     /// The flight stack it shows on the wire. Default ArduCopter.
     pub firmware: Firmware,
+    /// Whether an RC receiver gives the pilot's sticks (PX4's manual
+    /// control input; PX4 refuses MANUAL, STABILIZED, ALTCTL and POSCTL
+    /// without one or a MAVLink joystick). Default true.
+    pub rc_receiver: bool,
 }
 
 impl Default for AutopilotConfig {
@@ -190,6 +194,7 @@ impl Default for AutopilotConfig {
             power_module: PowerModuleModel::default(),
             hover_bridge: true,
             firmware: Firmware::default(),
+            rc_receiver: true,
         }
     }
 }

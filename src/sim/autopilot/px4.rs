@@ -27,6 +27,28 @@
 //!   only rises while armed; one worse than at arming takes
 //!   COM_LOW_BAT_ACT's action (critical: return or land, emergency: land
 //!   or return), and arming is refused from critical on.
+//! - Commander's disarmed emergency (battery_status_check): a warning
+//!   that becomes EMERGENCY while disarmed requests a shutdown in 60 s
+//!   ("Dangerously low battery! Shutting system down in 60 seconds"),
+//!   which nothing takes back: at its time it powers off ("Powering off
+//!   NOW") and from then on sends, answers and flies nothing.
+//! - The remaining-flight-time check (batteryCheck.cpp rtlEstimateCheck,
+//!   failsafe.cpp): armed, with an RTL time estimate (2 s after take-off
+//!   here, as seen on SITL) and a finite remaining time that the estimate
+//!   reaches, `battery_low_remaining_time` takes COM_FLTT_LOW_ACT's action
+//!   (0 none, 1 warn, 3 return). The receiver leaves an external battery's
+//!   time remaining at 0, so with socpilot as the battery it fires at
+//!   every take-off unless COM_FLTT_LOW_ACT = 0.
+//! - An external battery not updated for 5 s is unhealthy
+//!   (`battery_unhealthy`): arming refused, a disarm within
+//!   COM_SPOOLUP_TIME of arming, a warning in flight.
+//! - Modes that need a manual control input (MANUAL, STABILIZED, ALTCTL,
+//!   POSCTL) are refused without one ("Switching to … is currently not
+//!   available"): an RC receiver (`AutopilotConfig::rc_receiver`) or
+//!   MANUAL_CONTROL from a ground station within the last 0.5 s, by
+//!   COM_RC_IN_MODE. A failsafe that falls back to one of them anyway
+//!   (COM_OBL_RC_ACT 0–2) shows that mode and descends at MPC_LAND_SPEED,
+//!   as PX4 v1.16-dev SITL was seen to sink in POSCTL without RC.
 //! - AUTO.TAKEOFF climbs to MIS_TAKEOFF_ALT and then holds in
 //!   AUTO.LOITER; ALTCTL, POSCTL and AUTO.LOITER hold altitude with the
 //!   own loop; AUTO.LAND and AUTO.RTL descend where they are at
@@ -34,13 +56,13 @@
 //!   MANUAL and STABILIZED are the pilot's stick; EXTENDED_SYS_STATE
 //!   reports the land detector.
 //!
-//! Not modelled: arming checks beyond the battery, RC loss, position
-//! validity, the remaining-flight-time check, ArduPilot's parameters
-//! (still answered).
+//! Not modelled: arming checks beyond the battery and the manual input,
+//! the RC-loss failsafe, position validity, ArduPilot's parameters (still
+//! answered).
 
 use mavlink::dialects::common::{
     BATTERY_STATUS_DATA, MavBatteryChargeState, MavBatteryFault, MavBatteryFunction,
-    MavBatteryMode, MavBatteryType,
+    MavBatteryMode, MavBatteryType, MavSeverity,
 };
 
 use super::{AutopilotCore, AutopilotError};
@@ -69,6 +91,17 @@ pub const WARNING_LOW: u8 = 1;
 pub const WARNING_CRITICAL: u8 = 2;
 pub const WARNING_EMERGENCY: u8 = 3;
 
+/// Commander's shutdown delay after a disarmed emergency, s.
+pub const EMERGENCY_SHUTDOWN_S: f64 = 60.0;
+/// batteryCheck.cpp: a battery not published for this long is unhealthy, s.
+const BATTERY_STALE_S: f64 = 5.0;
+/// After take-off, when the RTL time estimate first counts (as seen on
+/// SITL: the failsafe 2–3 s after "Takeoff detected"), s.
+const RTL_ESTIMATE_AFTER_TAKEOFF_S: f64 = 2.0;
+/// COM_RC_LOSS_T's default: a manual control input older than this is
+/// lost, s.
+const MANUAL_INPUT_LOSS_S: f64 = 0.5;
+
 /// How close to MIS_TAKEOFF_ALT a take-off counts as done, m.
 const TAKEOFF_REACHED_M: f64 = 0.15;
 
@@ -87,6 +120,9 @@ pub struct ExternalBattery {
     pub discharged_mah: f64,
     /// `temperature` as sent (cdegC, read as °C).
     pub temperature: f64,
+    /// `time_remaining_s`: left at the message struct's 0 by the receiver
+    /// (finite, so the remaining-flight-time check takes it).
+    pub time_remaining_s: f64,
     /// The warning from `remaining` and the thresholds.
     pub warning: u8,
     /// When it arrived.
@@ -109,6 +145,23 @@ pub(super) struct Px4State {
     /// The highest warning a failsafe action was taken for.
     acted_on: u8,
     was_armed: bool,
+    /// When it last armed.
+    armed_at: Option<f64>,
+    /// When the land detector last saw it take off (armed and flying).
+    airborne_since: Option<f64>,
+    /// The remaining-flight-time failsafe is raised (acted on once).
+    low_remaining_time: bool,
+    /// The battery-unhealthy warning has been said this time.
+    unhealthy_said: bool,
+    /// When a disarmed emergency's shutdown takes effect (irrevocable).
+    pub(super) shutdown_at: Option<f64>,
+    /// Powered off: silent and inert until rebooted.
+    pub(super) powered_off: bool,
+    /// When the last MANUAL_CONTROL came.
+    manual_control_at: Option<f64>,
+    /// STATUSTEXTs to send with the next telemetry.
+    pub(super) texts: Vec<(MavSeverity, String)>,
+    pub(super) text_ids: crate::link::telemetry::StatusTextIds,
 }
 
 impl Px4State {
@@ -132,6 +185,29 @@ fn flown_as(custom_mode: u32) -> Option<CopterMode> {
         | PX4_AUTO_RTL_CUSTOM_MODE => Some(CopterMode::AltHold),
         PX4_OFFBOARD_CUSTOM_MODE => Some(CopterMode::GuidedNoGps),
         _ => None,
+    }
+}
+
+/// PX4's modes that need a manual control input (commander's mode
+/// requirements: MANUAL, STABILIZED, ALTCTL, POSCTL).
+pub fn needs_manual_input(custom_mode: u32) -> bool {
+    matches!(
+        custom_mode,
+        PX4_MANUAL_CUSTOM_MODE
+            | PX4_STABILIZED_CUSTOM_MODE
+            | PX4_ALTCTL_CUSTOM_MODE
+            | PX4_POSCTL_CUSTOM_MODE
+    )
+}
+
+/// The mode's name as PX4's messages say it.
+fn px4_mode_title(custom_mode: u32) -> &'static str {
+    match custom_mode {
+        PX4_MANUAL_CUSTOM_MODE => "Manual",
+        PX4_STABILIZED_CUSTOM_MODE => "Stabilized",
+        PX4_ALTCTL_CUSTOM_MODE => "Altitude",
+        PX4_POSCTL_CUSTOM_MODE => "Position",
+        _ => "this mode",
     }
 }
 
@@ -171,12 +247,22 @@ impl AutopilotCore {
     /// only; on the ArduCopter one an unknown mode.
     pub fn set_px4_mode(&mut self, now: Seconds, custom_mode: u32) -> Result<(), AutopilotError> {
         let now = self.clock(now);
+        if self.px4.is_none() || flown_as(custom_mode).is_none() {
+            return Err(AutopilotError::UnknownMode(custom_mode));
+        }
+        if needs_manual_input(custom_mode) && !self.px4_manual_input(now) {
+            let text = format!(
+                "Switching to {} is currently not available",
+                px4_mode_title(custom_mode)
+            );
+            self.px4_say(MavSeverity::MAV_SEVERITY_CRITICAL, text);
+            return Err(AutopilotError::TemporarilyRejected(
+                "the mode needs a manual control input",
+            ));
+        }
         let Some(px4) = &self.px4 else {
             return Err(AutopilotError::UnknownMode(custom_mode));
         };
-        if flown_as(custom_mode).is_none() {
-            return Err(AutopilotError::UnknownMode(custom_mode));
-        }
         if custom_mode == PX4_OFFBOARD_CUSTOM_MODE {
             let fresh = px4
                 .setpoint
@@ -270,6 +356,7 @@ impl AutopilotCore {
             remaining,
             discharged_mah: f64::from(b.current_consumed),
             temperature: f64::from(b.temperature),
+            time_remaining_s: 0.0,
             warning,
             at: now,
         };
@@ -282,10 +369,70 @@ impl AutopilotCore {
     /// Arming refused from a critical battery on (PX4's low-battery arming
     /// check).
     pub(super) fn px4_may_arm(&self) -> Result<(), AutopilotError> {
-        if self.px4.is_some() && self.px4_current_warning() >= WARNING_CRITICAL {
+        if self.px4.is_none() {
+            return Ok(());
+        }
+        if self.px4_current_warning() >= WARNING_CRITICAL {
             return Err(AutopilotError::TemporarilyRejected("low battery"));
         }
+        if self.px4_battery_unhealthy(self.now) {
+            return Err(AutopilotError::TemporarilyRejected("battery unhealthy"));
+        }
         Ok(())
+    }
+
+    /// batteryCheck.cpp's `battery_unhealthy`, as far as an external
+    /// battery makes it: reported once, then not for 5 s. One that never
+    /// reported is not published at all, and no check fails for it.
+    fn px4_battery_unhealthy(&self, now: f64) -> bool {
+        self.params.bat1_source == 1
+            && self
+                .external_battery()
+                .is_some_and(|e| now - e.at > BATTERY_STALE_S)
+    }
+
+    /// Whether a manual control input is there, by COM_RC_IN_MODE: the RC
+    /// receiver, MAVLink MANUAL_CONTROL (a joystick) within
+    /// COM_RC_LOSS_T, either, or none at all.
+    fn px4_manual_input(&self, now: f64) -> bool {
+        let joystick = self
+            .px4
+            .as_ref()
+            .and_then(|p| p.manual_control_at)
+            .is_some_and(|at| now - at <= MANUAL_INPUT_LOSS_S);
+        let rc = self.config.rc_receiver;
+        match self.params.com_rc_in_mode {
+            0 => rc,
+            1 => joystick,
+            2 | 3 => rc || joystick,
+            _ => false,
+        }
+    }
+
+    /// A MANUAL_CONTROL from a ground station (a joystick).
+    pub(super) fn px4_manual_control(&mut self, now: f64) {
+        if let Some(px4) = self.px4.as_mut() {
+            px4.manual_control_at = Some(now);
+        }
+    }
+
+    /// Queues a STATUSTEXT (PX4 flavour).
+    fn px4_say(&mut self, severity: MavSeverity, text: impl Into<String>) {
+        if let Some(px4) = self.px4.as_mut() {
+            let text = text.into();
+            tracing::debug!(%text, "fake PX4 says");
+            px4.texts.push((severity, text));
+        }
+    }
+
+    /// Whether it has powered itself off (a disarmed battery emergency).
+    pub fn powered_off(&self) -> bool {
+        self.px4.as_ref().is_some_and(|p| p.powered_off)
+    }
+
+    /// When its requested shutdown takes effect, if one is pending.
+    pub fn shutdown_at(&self) -> Option<Seconds> {
+        self.px4.as_ref().and_then(|p| p.shutdown_at).map(Seconds)
     }
 
     /// The battery's warning now: the external one's with BAT1_SOURCE = 1
@@ -316,16 +463,32 @@ impl AutopilotCore {
     /// positive); `None` in other modes.
     pub(super) fn px4_descent(&self) -> Option<f64> {
         let mode = self.px4_mode()?;
-        (mode == PX4_AUTO_LAND_CUSTOM_MODE || mode == PX4_AUTO_RTL_CUSTOM_MODE)
-            .then(|| -self.params.mpc_land_speed_mps)
+        let descends = mode == PX4_AUTO_LAND_CUSTOM_MODE
+            || mode == PX4_AUTO_RTL_CUSTOM_MODE
+            // A manual mode a failsafe fell back to without a manual
+            // input: it cannot hold, and sinks.
+            || (needs_manual_input(mode) && !self.px4_manual_input(self.now));
+        descends.then(|| -self.params.mpc_land_speed_mps)
     }
 
     /// Each physics step, before flying it: the offboard-loss fallback,
     /// the take-off's end, the landing's disarm, the battery failsafe.
     pub(super) fn px4_step(&mut self, now: f64) {
-        let Some(px4) = self.px4.as_ref() else {
+        let Some(px4) = self.px4.as_mut() else {
             return;
         };
+        if px4.powered_off {
+            self.armed = false;
+            return;
+        }
+        if px4.shutdown_at.is_some_and(|at| now >= at) {
+            px4.powered_off = true;
+            px4.texts
+                .push((MavSeverity::MAV_SEVERITY_EMERGENCY, "Powering off NOW".into()));
+            tracing::debug!("fake PX4: powered off");
+            self.armed = false;
+            return;
+        }
         let mode = px4.mode;
         if mode == PX4_OFFBOARD_CUSTOM_MODE
             && px4
@@ -363,6 +526,88 @@ impl AutopilotCore {
             self.armed = false;
         }
         self.px4_battery_failsafe(now);
+        self.px4_battery_health(now);
+        self.px4_remaining_time(now);
+    }
+
+    /// `battery_unhealthy` (failsafe.cpp): a disarm within
+    /// COM_SPOOLUP_TIME of arming, a warning afterwards.
+    fn px4_battery_health(&mut self, now: f64) {
+        let unhealthy = self.px4_battery_unhealthy(now);
+        let armed = self.armed;
+        let spoolup = self.params.com_spoolup_time_s;
+        let Some(px4) = self.px4.as_mut() else {
+            return;
+        };
+        if !unhealthy {
+            px4.unhealthy_said = false;
+            return;
+        }
+        if !px4.unhealthy_said {
+            px4.unhealthy_said = true;
+            px4.texts
+                .push((MavSeverity::MAV_SEVERITY_CRITICAL, "Battery unhealthy".into()));
+        }
+        if armed && px4.armed_at.is_some_and(|at| now - at < spoolup) {
+            tracing::debug!("fake PX4: battery unhealthy in spool-up, disarming");
+            self.armed = false;
+        }
+    }
+
+    /// rtlEstimateCheck and COM_FLTT_LOW_ACT: the RTL time estimate (here
+    /// the time to descend from where it is) against the worst battery's
+    /// remaining time, acted on once each time it is raised.
+    fn px4_remaining_time(&mut self, now: f64) {
+        let remaining_s = if self.params.bat1_source == 1 {
+            self.external_battery().map(|e| e.time_remaining_s)
+        } else {
+            // battery.cpp's estimate on its own count.
+            let amps = self.battery.filtered_a();
+            (amps > 0.1).then(|| {
+                self.soc_pct() / 100.0 * self.params.batt_capacity_mah * 3.6 / amps
+            })
+        };
+        let rtl_s = self.sensors.altitude_m.max(0.0) / self.params.mpc_land_speed_mps;
+        let act = self.params.com_fltt_low_act;
+        let armed = self.armed;
+        let flying = self.flying();
+        let Some(px4) = self.px4.as_mut() else {
+            return;
+        };
+        if !armed {
+            px4.airborne_since = None;
+        } else if flying {
+            px4.airborne_since.get_or_insert(now);
+        }
+        let estimate_valid = px4
+            .airborne_since
+            .is_some_and(|t| now - t >= RTL_ESTIMATE_AFTER_TAKEOFF_S);
+        let low = armed
+            && estimate_valid
+            && remaining_s.is_some_and(|t| t.is_finite() && rtl_s >= t);
+        if !low {
+            px4.low_remaining_time = false;
+            return;
+        }
+        if px4.low_remaining_time {
+            return;
+        }
+        px4.low_remaining_time = true;
+        match act {
+            1 => px4.texts.push((
+                MavSeverity::MAV_SEVERITY_WARNING,
+                "Remaining flight time low".into(),
+            )),
+            3 => {
+                px4.texts.push((
+                    MavSeverity::MAV_SEVERITY_CRITICAL,
+                    "Failsafe activated: remaining flight time low, RTL: start return".into(),
+                ));
+                tracing::debug!("fake PX4: remaining flight time low, returning");
+                self.enter_px4_mode(now, PX4_AUTO_RTL_CUSTOM_MODE);
+            }
+            _ => {}
+        }
     }
 
     fn px4_battery_failsafe(&mut self, now: f64) {
@@ -373,6 +618,7 @@ impl AutopilotCore {
         let Some(px4) = self.px4.as_mut() else {
             return;
         };
+        let before = px4.warning;
         px4.warning = if armed {
             px4.warning.max(current)
         } else {
@@ -381,9 +627,20 @@ impl AutopilotCore {
         if armed && !px4.was_armed {
             px4.warning_at_arming = px4.warning;
             px4.acted_on = px4.warning;
+            px4.armed_at = Some(now);
         }
         px4.was_armed = armed;
         let w = px4.warning;
+        // Commander's battery_status_check: an emergency on the ground
+        // asks for a shutdown, which nothing cancels.
+        if w != before && w == WARNING_EMERGENCY && !armed && px4.shutdown_at.is_none() {
+            px4.shutdown_at = Some(now + EMERGENCY_SHUTDOWN_S);
+            px4.texts.push((
+                MavSeverity::MAV_SEVERITY_CRITICAL,
+                "Dangerously low battery! Shutting system down in 60 seconds".into(),
+            ));
+            tracing::debug!("fake PX4: disarmed battery emergency, shutdown requested");
+        }
         if !(armed && flying && w > px4.warning_at_arming && w > px4.acted_on) {
             return;
         }
@@ -604,11 +861,194 @@ mod tests {
         })
     }
 
+    /// socpilot as battery 1, set up as docs/px4.md says (the
+    /// remaining-flight-time failsafe off: PX4 drops socpilot's time).
     fn external() -> AutopilotParams {
         AutopilotParams {
             bat1_source: 1,
+            com_fltt_low_act: 0,
             ..AutopilotParams::default()
         }
+    }
+
+    /// The STATUSTEXTs in `sent`, joined.
+    fn texts(sent: &[MavMessage]) -> Vec<String> {
+        let mut joiner = crate::link::telemetry::StatusTextJoiner::default();
+        sent.iter()
+            .filter_map(|m| match m {
+                MavMessage::STATUSTEXT(t) => Some(joiner.push(1, 1, t)),
+                _ => None,
+            })
+            .flatten()
+            .collect()
+    }
+
+    /// The receiver leaves an external battery's time remaining at 0, so
+    /// the RTL time estimate, once there after take-off, always reaches
+    /// it: COM_FLTT_LOW_ACT 3 (PX4's default) returns, 1 warns, 0 does
+    /// nothing; the pilot's mode change afterwards stands.
+    #[test]
+    fn the_remaining_flight_time_failsafe_fires_on_an_external_battery() {
+        for (act, returns, warns) in [(3u8, true, true), (1, false, true), (0, false, false)] {
+            let mut rig = Rig::px4(AutopilotParams {
+                com_fltt_low_act: act,
+                ..external()
+            });
+            rig.send(COMPANION, battery_status(80, &[16_000], [0; 4]));
+            assert_eq!(
+                only_ack(&rig.send(GCS, msgs::arm_disarm(AP, ArmAction::Arm))).result,
+                MavResult::MAV_RESULT_ACCEPTED
+            );
+            set_mode(&mut rig, PX4_AUTO_TAKEOFF_CUSTOM_MODE);
+            let mut sent = Vec::new();
+            let mut returned_at = None;
+            for k in 0..40 {
+                rig.send(COMPANION, battery_status(80, &[16_000], [0; 4]));
+                sent.extend(rig.run(0.25));
+                if returned_at.is_none() && rig.core.px4_mode() == Some(PX4_AUTO_RTL_CUSTOM_MODE) {
+                    returned_at = Some(k);
+                }
+            }
+            assert_eq!(returned_at.is_some(), returns, "COM_FLTT_LOW_ACT {act}");
+            let said = texts(&sent);
+            assert_eq!(
+                said.iter().any(|t| t.contains("flight time low")),
+                warns,
+                "COM_FLTT_LOW_ACT {act}: {said:?}"
+            );
+            if returns {
+                // The pilot takes over: not returned again while it lasts.
+                assert_eq!(
+                    set_mode(&mut rig, PX4_AUTO_LOITER_CUSTOM_MODE),
+                    MavResult::MAV_RESULT_ACCEPTED
+                );
+                for _ in 0..8 {
+                    rig.send(COMPANION, battery_status(80, &[16_000], [0; 4]));
+                    rig.run(0.25);
+                }
+                assert_eq!(rig.core.px4_mode(), Some(PX4_AUTO_LOITER_CUSTOM_MODE));
+            }
+        }
+    }
+
+    /// Commander: an emergency while disarmed asks for a shutdown in 60 s,
+    /// and a good reading afterwards does not cancel it; then it is gone.
+    #[test]
+    fn a_disarmed_emergency_powers_px4_off_and_cannot_be_taken_back() {
+        let mut rig = Rig::px4(external());
+        rig.send(COMPANION, battery_status(-1, &[16_000], [0; 4]));
+        let sent = rig.run(1.0);
+        assert_eq!(rig.core.battery_warning(), WARNING_EMERGENCY);
+        assert!(
+            texts(&sent).iter().any(|t| t.contains("Shutting system down in 60 seconds")),
+            "{:?}",
+            texts(&sent)
+        );
+        let at = rig.core.shutdown_at().expect("shutdown requested").0;
+        // socpilot's SOC arrives: the warning clears, the shutdown stays.
+        for _ in 0..130 {
+            rig.send(COMPANION, battery_status(100, &[16_800], [0; 4]));
+            rig.run(0.5);
+        }
+        assert_eq!(rig.core.battery_warning(), WARNING_NONE);
+        assert!(rig.t > at && rig.core.powered_off());
+        assert!(rig.run(2.0).is_empty(), "silent once off");
+        assert!(rig.send(GCS, msgs::arm_disarm(AP, ArmAction::Arm)).is_empty());
+        // Armed, an emergency lands instead (COM_LOW_BAT_ACT), no shutdown.
+        let mut rig = airborne(AutopilotParams {
+            com_low_bat_act: 3,
+            ..external()
+        });
+        rig.send(COMPANION, battery_status(3, &[14_000], [0; 4]));
+        rig.run(1.0);
+        assert_eq!(rig.core.px4_mode(), Some(PX4_AUTO_LAND_CUSTOM_MODE));
+        assert_eq!(rig.core.shutdown_at(), None);
+    }
+
+    /// MANUAL, STABILIZED, ALTCTL and POSCTL need a manual control input:
+    /// without RC they are refused unless a joystick (MANUAL_CONTROL) is
+    /// there and COM_RC_IN_MODE takes it; the automatic modes are not.
+    #[test]
+    fn manual_modes_need_a_manual_control_input() {
+        let mut rig = Rig::px4(AutopilotParams::default());
+        rig.core.config.rc_receiver = false;
+        for mode in [PX4_POSCTL_CUSTOM_MODE, PX4_ALTCTL_CUSTOM_MODE, PX4_STABILIZED_CUSTOM_MODE] {
+            assert_eq!(
+                set_mode(&mut rig, mode),
+                MavResult::MAV_RESULT_TEMPORARILY_REJECTED
+            );
+        }
+        let said = texts(&rig.run(0.1));
+        assert!(
+            said.iter().any(|t| t == "Switching to Position is currently not available"),
+            "{said:?}"
+        );
+        assert_eq!(
+            set_mode(&mut rig, PX4_AUTO_LOITER_CUSTOM_MODE),
+            MavResult::MAV_RESULT_ACCEPTED
+        );
+        // A joystick: COM_RC_IN_MODE 0 (RC only) ignores it, 3 takes it.
+        let joystick = MavMessage::MANUAL_CONTROL(mavlink::dialects::common::MANUAL_CONTROL_DATA {
+            target: 1,
+            z: 500,
+            ..Default::default()
+        });
+        rig.send(GCS, joystick.clone());
+        assert_eq!(
+            set_mode(&mut rig, PX4_POSCTL_CUSTOM_MODE),
+            MavResult::MAV_RESULT_TEMPORARILY_REJECTED
+        );
+        rig.core.params.com_rc_in_mode = 3;
+        rig.send(GCS, joystick.clone());
+        assert_eq!(
+            set_mode(&mut rig, PX4_POSCTL_CUSTOM_MODE),
+            MavResult::MAV_RESULT_ACCEPTED
+        );
+        // Without RC, OFFBOARD's loss falls back to POSCTL and sinks.
+        let mut rig = airborne(AutopilotParams {
+            com_of_loss_t_s: 0.5,
+            ..AutopilotParams::default()
+        });
+        rig.core.config.rc_receiver = false;
+        let start = rig.plant.altitude_m;
+        rig.run_sending(1.0, COMPANION, &thrust_msg(0.5));
+        assert_eq!(set_mode(&mut rig, OFFBOARD), MavResult::MAV_RESULT_ACCEPTED);
+        rig.run(4.0);
+        assert_eq!(rig.core.px4_mode(), Some(PX4_POSCTL_CUSTOM_MODE));
+        assert!(rig.plant.altitude_m < start - 1.0, "{} m", rig.plant.altitude_m);
+    }
+
+    /// An external battery silent for 5 s is unhealthy: arming refused, a
+    /// disarm within COM_SPOOLUP_TIME of arming, only a warning in flight.
+    #[test]
+    fn a_silent_external_battery_is_unhealthy() {
+        let mut rig = Rig::px4(external());
+        rig.send(COMPANION, battery_status(80, &[16_000], [0; 4]));
+        rig.run(5.5);
+        let ack = rig.send(GCS, msgs::arm_disarm(AP, ArmAction::Arm));
+        assert_eq!(
+            only_ack(&ack).result,
+            MavResult::MAV_RESULT_TEMPORARILY_REJECTED
+        );
+        rig.send(COMPANION, battery_status(80, &[16_000], [0; 4]));
+        let ack = rig.send(GCS, msgs::arm_disarm(AP, ArmAction::Arm));
+        assert_eq!(only_ack(&ack).result, MavResult::MAV_RESULT_ACCEPTED);
+        // Silent from here: unhealthy 5 s later, past the spool-up, in flight.
+        set_mode(&mut rig, PX4_AUTO_TAKEOFF_CUSTOM_MODE);
+        let sent = rig.run(8.0);
+        assert!(rig.core.armed(), "a warning only");
+        assert!(texts(&sent).iter().any(|t| t == "Battery unhealthy"));
+        // Within the spool-up time it disarms.
+        let mut rig = Rig::px4(AutopilotParams {
+            com_spoolup_time_s: 10.0,
+            ..external()
+        });
+        rig.send(COMPANION, battery_status(80, &[16_000], [0; 4]));
+        rig.run(4.9);
+        rig.send(GCS, msgs::arm_disarm(AP, ArmAction::Arm));
+        assert!(rig.core.armed());
+        rig.run(0.5);
+        assert!(!rig.core.armed(), "disarmed in the spool-up");
     }
 
     /// The receiver's decode and the stream's re-report: cells summed up

@@ -79,6 +79,10 @@ impl AutopilotCore {
     /// a real-time one drifts only with its clock.
     pub fn telemetry(&mut self, now: Seconds) -> Vec<MavMessage> {
         let now = self.clock(now);
+        let texts = self.take_statustexts();
+        if self.powered_off() {
+            return texts;
+        }
         let mut due = Vec::new();
         let battery_floor = self
             .power_module
@@ -122,6 +126,7 @@ impl AutopilotCore {
             .into_iter()
             .filter_map(|id| self.build(id, now))
             .collect();
+        out.extend(texts);
         if self.config.hover_bridge && self.px4.is_none() {
             let boot_ms = self.time_boot_ms();
             out.extend(
@@ -130,6 +135,20 @@ impl AutopilotCore {
             );
         }
         out
+    }
+
+    /// The STATUSTEXTs queued since the last telemetry, one chunk each.
+    fn take_statustexts(&mut self) -> Vec<MavMessage> {
+        let Some(px4) = self.px4.as_mut() else {
+            return Vec::new();
+        };
+        let texts = std::mem::take(&mut px4.texts);
+        texts
+            .into_iter()
+            .flat_map(|(severity, text)| {
+                crate::link::telemetry::status_text(&mut px4.text_ids, severity, &text)
+            })
+            .collect()
     }
 
     /// Builds message `id` from the current state, if it is one it sends.
