@@ -233,6 +233,12 @@ pub struct Controller {
     guided_timeout_said: bool,
     /// When the guided timeout was last asked for, while unknown.
     guided_timeout_asked: Option<Seconds>,
+    /// ArduPilot's GUID_OPTIONS as last read.
+    guid_options: Option<u32>,
+    /// PX4's remaining-flight-time failsafe on socpilot's battery.
+    flight_time_trap: setup::FlightTimeTrap,
+    /// When the watched parameters were last read again.
+    params_refreshed: Option<Seconds>,
     over_range: over_range::OverRange,
 }
 
@@ -296,6 +302,9 @@ impl Controller {
             said_release_limit: false,
             guided_timeout_said: false,
             guided_timeout_asked: None,
+            guid_options: None,
+            flight_time_trap: setup::FlightTimeTrap::default(),
+            params_refreshed: None,
             over_range: over_range::OverRange::new(&c.adc, settings.profile.cells()),
             settings,
         }
@@ -561,6 +570,7 @@ impl Controller {
                 }
                 TrackerEvent::Param { id, value } => self.on_param(&id, value, out),
                 TrackerEvent::ModeChanged { custom_mode } => self.on_mode_changed(custom_mode, out),
+                TrackerEvent::ArmedChanged { armed: true } => self.say_flight_time_trap(out),
                 _ => {}
             }
         }
@@ -604,7 +614,9 @@ impl Controller {
         pre.guided_timeout_too_long = self.guided_timeout_too_long();
         pre.storage_wear = self.feedforward_wears_storage();
         pre.altitude_too_slow = self.altitude_too_slow(out);
+        pre.guided_thrust_is_climb_rate = self.guided_thrust_is_climb_rate();
         self.ask_guided_timeout(now, out);
+        self.refresh_params(now, out);
         pre.mode_ok &= self.engagement_allowed && !self.handover.holds_off_engagement();
         let altitude = self.tracker.altitude(now, ALTITUDE_MAX_AGE);
         if pre.autopilot_alive && !pre.armed {
@@ -1021,6 +1033,7 @@ mod tests {
             NoStartingValue,
             DoubleCompensation,
             GuidedTimeoutTooLong,
+            ThrustReadAsClimbRate,
             StorageWear,
             AltitudeTooSlow,
             Settling,
@@ -1030,8 +1043,8 @@ mod tests {
             match r {
                 ModeOff | Starting | ShuttingDown | AutopilotLost | Disarmed | WrongMode
                 | NoSensorData | SensorInvalid | SensorStale | NoAltitude | NoStartingValue
-                | DoubleCompensation | GuidedTimeoutTooLong | StorageWear | AltitudeTooSlow
-                | Settling | ReleaseLimit => {}
+                | DoubleCompensation | GuidedTimeoutTooLong | ThrustReadAsClimbRate
+                | StorageWear | AltitudeTooSlow | Settling | ReleaseLimit => {}
             }
         }
         all.to_vec()

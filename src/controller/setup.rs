@@ -29,6 +29,64 @@ const MSG_EXTENDED_SYS_STATE: u32 = 245;
 /// How often an unknown guided timeout is asked for again, s.
 const GUIDED_TIMEOUT_ASK_EVERY_S: f64 = 2.0;
 
+/// How often every parameter socpilot decides on is read again, s. The
+/// autopilots announce a change with PARAM_VALUE, but PX4 answers a ground
+/// station's PARAM_SET on that station's link only (its other links hear
+/// of it only while the value is unsaved), and a PARAM_VALUE can be lost:
+/// reading again bounds how long a change goes unseen.
+pub(super) const PARAM_REFRESH_S: f64 = 10.0;
+
+/// What socpilot says while PX4 would act on a remaining flight time of 0.
+pub const FLIGHT_TIME_TRAP_TEXT: &str = "PX4 ignores socpilot's time remaining and will \
+    return after take-off: set COM_FLTT_LOW_ACT 0";
+
+/// The parameters whose values decide what socpilot may do on `flavour`
+/// (the guided timeout and GUID_OPTIONS only in set-point mode, the hover
+/// parameter only in feed-forward mode).
+fn watched_params(mode: ThrustMode, flavour: Flavour, hover: ParamId) -> Vec<ParamId> {
+    let ardupilot = flavour != Flavour::Px4;
+    let px4 = !matches!(flavour, Flavour::ArduPilot);
+    let mut wanted = Vec::new();
+    if ardupilot {
+        wanted.extend([params::MOT_BAT_VOLT_MAX, params::MOT_HOVER_LEARN]);
+    }
+    if px4 {
+        wanted.extend([
+            params::MC_BAT_SCALE_EN,
+            params::COM_FLTT_LOW_ACT,
+            params::BAT1_SOURCE,
+        ]);
+    }
+    match mode {
+        ThrustMode::Feedforward => wanted.push(hover),
+        ThrustMode::Setpoint => {
+            wanted.push(guided_timeout_param(flavour));
+            if ardupilot {
+                wanted.push(params::GUID_OPTIONS);
+            }
+        }
+        _ => {}
+    }
+    wanted
+}
+
+/// PX4's parameters behind its remaining-flight-time failsafe, as last
+/// read: socpilot is its battery and the action is not "none".
+#[derive(Debug, Clone, Copy, Default)]
+pub(super) struct FlightTimeTrap {
+    low_act: Option<f32>,
+    source: Option<f32>,
+    /// Said since the autopilot connected.
+    said: bool,
+}
+
+impl FlightTimeTrap {
+    /// Whether PX4 would return after take-off on socpilot's battery.
+    fn armed(&self) -> bool {
+        self.source == Some(1.0) && self.low_act.is_some_and(|a| a != 0.0)
+    }
+}
+
 /// The autopilot's guided (offboard) set-point timeout parameter.
 fn guided_timeout_param(flavour: Flavour) -> ParamId {
     match flavour {
@@ -80,26 +138,10 @@ impl Controller {
         }
         // Another autopilot, or the same one rebooted: ask again.
         self.guided_timeout_s = None;
-        let mut wanted = vec![
-            params::MOT_BAT_VOLT_MAX,
-            params::MC_BAT_SCALE_EN,
-            params::MOT_HOVER_LEARN,
-        ];
-        if mode == ThrustMode::Feedforward {
-            wanted.push(self.ctx.hover_param);
-        }
-        if mode == ThrustMode::Setpoint {
-            // How long the autopilot flies the last set-point: needed by
-            // the "timeout" fallback, worth knowing for any.
-            wanted.push(guided_timeout_param(flavour));
-        }
-        for id in wanted {
-            self.send(
-                self.companion,
-                messages::param_request_read(target, &id),
-                out,
-            );
-        }
+        self.guid_options = None;
+        self.flight_time_trap = FlightTimeTrap::default();
+        self.params_refreshed = None;
+        self.request_watched_params(flavour, out);
         if mode == ThrustMode::Setpoint {
             // The altitude at 50 Hz for eq. 15, the throttle at 10 Hz; on
             // PX4 the land detector at 5 Hz (no set-point goes out on the
@@ -156,6 +198,21 @@ impl Controller {
         if *id == params::GUID_TIMEOUT || *id == params::COM_OF_LOSS_T {
             self.on_guided_timeout(id, f64::from(value), out);
         }
+        if *id == params::GUID_OPTIONS {
+            self.on_guid_options(value, out);
+        }
+        if *id == params::COM_FLTT_LOW_ACT || *id == params::BAT1_SOURCE {
+            if *id == params::COM_FLTT_LOW_ACT {
+                self.flight_time_trap.low_act = Some(value);
+            } else {
+                self.flight_time_trap.source = Some(value);
+            }
+            if !self.flight_time_trap.armed() {
+                self.flight_time_trap.said = false;
+            } else if !self.flight_time_trap.said {
+                self.say_flight_time_trap(out);
+            }
+        }
         if *id == self.ctx.hover_param && self.hover_param_original.is_none() {
             self.hover_param_original = Some(value);
         }
@@ -187,12 +244,98 @@ impl Controller {
         }
     }
 
-    /// In set-point mode, asks for the guided timeout again every few
-    /// seconds until it is known: engaging waits for it, and one lost
+    /// GUID_OPTIONS (ArduPilot, set-point mode): without bit 3 ArduPilot
+    /// reads SET_ATTITUDE_TARGET's thrust as a climb rate (0.5 = hold), so
+    /// socpilot's thrust would be flown as a climb or a descent. Said when
+    /// it becomes so and when it is fixed.
+    fn on_guid_options(&mut self, value: f32, out: &mut Vec<Action>) {
+        let bits = if value.is_finite() && value >= 0.0 {
+            value as u32
+        } else {
+            0
+        };
+        let was_ok = self.guid_options.map(guid_options_ok);
+        self.guid_options = Some(bits);
+        if self.settings.config.thrust.mode != ThrustMode::Setpoint
+            || self.tracker.flavour() == Some(Flavour::Px4)
+        {
+            return;
+        }
+        match (was_ok, guid_options_ok(bits)) {
+            (Some(false), true) => self.statustext(
+                MavSeverity::MAV_SEVERITY_INFO,
+                &format!("GUID_OPTIONS = {bits}: thrust set-points are thrust now"),
+                out,
+            ),
+            (Some(true) | None, false) => self.statustext(
+                MavSeverity::MAV_SEVERITY_WARNING,
+                &format!(
+                    "GUID_OPTIONS = {bits}: ArduPilot reads the set-point's thrust as a \
+                     climb rate; add 8 (bit 3); thrust override refused"
+                ),
+                out,
+            ),
+            _ => {}
+        }
+    }
+
+    /// Set-point mode on ArduPilot with GUID_OPTIONS unknown or without
+    /// bit 3: the override must not engage.
+    pub(super) fn guided_thrust_is_climb_rate(&self) -> bool {
+        self.settings.config.thrust.mode == ThrustMode::Setpoint
+            && self.tracker.flavour() != Some(Flavour::Px4)
+            && !self.guid_options.is_some_and(guid_options_ok)
+    }
+
+    /// The remaining-flight-time trap's warning; also at every arming.
+    pub(super) fn say_flight_time_trap(&mut self, out: &mut Vec<Action>) {
+        if self.tracker.flavour() != Some(Flavour::Px4) || !self.flight_time_trap.armed() {
+            return;
+        }
+        self.flight_time_trap.said = true;
+        self.statustext(MavSeverity::MAV_SEVERITY_WARNING, FLIGHT_TIME_TRAP_TEXT, out);
+    }
+
+    /// Reads every watched parameter again every [`PARAM_REFRESH_S`], so
+    /// a fix from the ground station takes effect without a restart, and a
+    /// change for the worse releases, whether or not socpilot's link heard
+    /// the autopilot announce it.
+    pub(super) fn refresh_params(&mut self, now: Seconds, out: &mut Vec<Action>) {
+        if !self.tracker.is_alive(now) {
+            return;
+        }
+        let Some(flavour) = self.tracker.flavour() else {
+            return;
+        };
+        match self.params_refreshed {
+            None => self.params_refreshed = Some(now),
+            Some(at) if now.0 - at.0 >= PARAM_REFRESH_S => {
+                self.params_refreshed = Some(now);
+                self.request_watched_params(flavour, out);
+            }
+            Some(_) => {}
+        }
+    }
+
+    fn request_watched_params(&mut self, flavour: Flavour, out: &mut Vec<Action>) {
+        let mode = self.settings.config.thrust.mode;
+        for id in watched_params(mode, flavour, self.ctx.hover_param) {
+            self.send(
+                self.companion,
+                messages::param_request_read(self.autopilot, &id),
+                out,
+            );
+        }
+    }
+
+    /// In set-point mode, asks for the guided timeout (and ArduPilot's
+    /// GUID_OPTIONS) again every few seconds until known: engaging waits for it, and one lost
     /// PARAM_VALUE must not keep the override off for the flight.
     pub(super) fn ask_guided_timeout(&mut self, now: Seconds, out: &mut Vec<Action>) {
+        let guid_options_missing =
+            self.tracker.flavour() != Some(Flavour::Px4) && self.guid_options.is_none();
         if self.settings.config.thrust.mode != ThrustMode::Setpoint
-            || self.guided_timeout_s.is_some()
+            || (self.guided_timeout_s.is_some() && !guid_options_missing)
             || !self.tracker.is_alive(now)
             || self
                 .guided_timeout_asked
@@ -204,11 +347,24 @@ impl Controller {
             return;
         };
         self.guided_timeout_asked = Some(now);
-        let id = guided_timeout_param(flavour);
-        self.send(
-            self.companion,
-            messages::param_request_read(self.autopilot, &id),
-            out,
-        );
+        let mut ids = Vec::new();
+        if self.guided_timeout_s.is_none() {
+            ids.push(guided_timeout_param(flavour));
+        }
+        if guid_options_missing {
+            ids.push(params::GUID_OPTIONS);
+        }
+        for id in ids {
+            self.send(
+                self.companion,
+                messages::param_request_read(self.autopilot, &id),
+                out,
+            );
+        }
     }
+}
+
+/// Whether GUID_OPTIONS makes SET_ATTITUDE_TARGET's thrust a thrust.
+fn guid_options_ok(bits: u32) -> bool {
+    bits & messages::GUID_OPTIONS_THRUST_AS_THRUST != 0
 }

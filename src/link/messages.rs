@@ -228,6 +228,13 @@ pub mod params {
     /// PX4's offboard loss timeout, s: how long OFFBOARD flies the last
     /// set-point before its failsafe.
     pub const COM_OF_LOSS_T: ParamId = ParamId::known("COM_OF_LOSS_T");
+    /// PX4's remaining-flight-time failsafe action (0 none, 1 warn, 3
+    /// return): PX4 ignores socpilot's time remaining, so anything but 0
+    /// acts on a time of zero.
+    pub const COM_FLTT_LOW_ACT: ParamId = ParamId::known("COM_FLTT_LOW_ACT");
+    /// PX4's battery 1 source (0 power module, 1 external: MAVLink
+    /// BATTERY_STATUS, i.e. socpilot).
+    pub const BAT1_SOURCE: ParamId = ParamId::known("BAT1_SOURCE");
     /// ArduPilot's RC override timeout, seconds.
     pub const RC_OVERRIDE_TIME: ParamId = ParamId::known("RC_OVERRIDE_TIME");
     /// ArduPilot's throttle channel.

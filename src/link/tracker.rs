@@ -37,6 +37,9 @@ pub struct Preconditions {
     /// `safety.max_guid_timeout_s`: a lost link would leave it flying the
     /// last set-point for too long.
     pub guided_timeout_too_long: bool,
+    /// Set-point mode on ArduPilot with GUID_OPTIONS unknown or without bit
+    /// 3: the set-point's thrust would be flown as a climb rate.
+    pub guided_thrust_is_climb_rate: bool,
     /// The output would write parameters the autopilot saves to storage
     /// (feed-forward by PARAM_SET where no bridge exists, not asked for).
     pub storage_wear: bool,
@@ -53,6 +56,7 @@ impl Preconditions {
         mode_ok: true,
         compensation_conflict: false,
         guided_timeout_too_long: false,
+        guided_thrust_is_climb_rate: false,
         storage_wear: false,
         altitude_too_slow: false,
     };
@@ -412,6 +416,7 @@ impl AutopilotTracker {
             // Known only from parameters; the caller decides.
             compensation_conflict: false,
             guided_timeout_too_long: false,
+            guided_thrust_is_climb_rate: false,
             storage_wear: false,
             altitude_too_slow: false,
         }

@@ -77,6 +77,9 @@ pub enum ReleaseReason {
     /// a lost link, or socpilot itself stopping, would leave the vehicle
     /// flying the last set-point for too long.
     GuidedTimeoutTooLong,
+    /// Set-point mode on ArduPilot, and GUID_OPTIONS lacks bit 3 (or is
+    /// unknown): ArduPilot would fly the thrust as a climb rate.
+    ThrustReadAsClimbRate,
     /// Set-point mode, and the autopilot's altitude telemetry comes too
     /// seldom for the altitude loop to hold the vehicle.
     AltitudeTooSlow,
@@ -130,6 +133,7 @@ impl std::fmt::Display for ReleaseReason {
             Self::NoStartingValue => "autopilot's value unknown",
             Self::DoubleCompensation => "autopilot compensates sag",
             Self::GuidedTimeoutTooLong => "guided timeout too long",
+            Self::ThrustReadAsClimbRate => "GUID_OPTIONS lacks bit 3",
             Self::StorageWear => "writes would wear storage",
             Self::AltitudeTooSlow => "altitude telemetry slow",
             Self::Settling => "waiting for fault to clear",
@@ -359,6 +363,9 @@ impl Pipeline {
         }
         if p.guided_timeout_too_long {
             return Some(ReleaseReason::GuidedTimeoutTooLong);
+        }
+        if p.guided_thrust_is_climb_rate {
+            return Some(ReleaseReason::ThrustReadAsClimbRate);
         }
         if p.storage_wear {
             return Some(ReleaseReason::StorageWear);
