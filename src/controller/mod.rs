@@ -1041,10 +1041,24 @@ mod tests {
         ];
         for r in all {
             match r {
-                ModeOff | Starting | ShuttingDown | AutopilotLost | Disarmed | WrongMode
-                | NoSensorData | SensorInvalid | SensorStale | NoAltitude | NoStartingValue
-                | DoubleCompensation | GuidedTimeoutTooLong | ThrustReadAsClimbRate
-                | StorageWear | AltitudeTooSlow | Settling | ReleaseLimit => {}
+                ModeOff
+                | Starting
+                | ShuttingDown
+                | AutopilotLost
+                | Disarmed
+                | WrongMode
+                | NoSensorData
+                | SensorInvalid
+                | SensorStale
+                | NoAltitude
+                | NoStartingValue
+                | DoubleCompensation
+                | GuidedTimeoutTooLong
+                | ThrustReadAsClimbRate
+                | StorageWear
+                | AltitudeTooSlow
+                | Settling
+                | ReleaseLimit => {}
             }
         }
         all.to_vec()

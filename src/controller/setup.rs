@@ -293,7 +293,11 @@ impl Controller {
             return;
         }
         self.flight_time_trap.said = true;
-        self.statustext(MavSeverity::MAV_SEVERITY_WARNING, FLIGHT_TIME_TRAP_TEXT, out);
+        self.statustext(
+            MavSeverity::MAV_SEVERITY_WARNING,
+            FLIGHT_TIME_TRAP_TEXT,
+            out,
+        );
     }
 
     /// Reads every watched parameter again every [`PARAM_REFRESH_S`], so

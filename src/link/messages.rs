@@ -412,6 +412,56 @@ pub fn param_request_list(target: Identity) -> MavMessage {
     })
 }
 
+/// How an autopilot puts an integer parameter in the protocol's float
+/// field: ArduPilot converts it (C cast: 3 is sent as 3.0), PX4 copies
+/// its bytes (MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE: INT32 3 is
+/// the float whose bits are 3).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ParamEncoding {
+    CCast,
+    Bytewise,
+}
+
+/// The value of a PARAM_VALUE (or PARAM_SET) field, decoded as `encoding`
+/// and `param_type` say. REAL32, and every type under the C cast, is the
+/// float as it is.
+pub fn param_value_decoded(value: f32, param_type: MavParamType, encoding: ParamEncoding) -> f64 {
+    use MavParamType as T;
+    if encoding == ParamEncoding::CCast {
+        return f64::from(value);
+    }
+    let bits = value.to_bits();
+    match param_type {
+        T::MAV_PARAM_TYPE_UINT8 => f64::from(bits as u8),
+        T::MAV_PARAM_TYPE_INT8 => f64::from(bits as u8 as i8),
+        T::MAV_PARAM_TYPE_UINT16 => f64::from(bits as u16),
+        T::MAV_PARAM_TYPE_INT16 => f64::from(bits as u16 as i16),
+        T::MAV_PARAM_TYPE_UINT32 => f64::from(bits),
+        T::MAV_PARAM_TYPE_INT32 => f64::from(bits as i32),
+        _ => f64::from(value),
+    }
+}
+
+/// `value` of type `param_type` in the protocol's float field, encoded as
+/// `encoding` (the inverse of [`param_value_decoded`] for whole numbers
+/// in the type's range).
+pub fn param_value_encoded(value: f64, param_type: MavParamType, encoding: ParamEncoding) -> f32 {
+    use MavParamType as T;
+    if encoding == ParamEncoding::CCast {
+        return value as f32;
+    }
+    let bits = match param_type {
+        T::MAV_PARAM_TYPE_UINT8 => u32::from(value as u8),
+        T::MAV_PARAM_TYPE_INT8 => u32::from(value as i8 as u8),
+        T::MAV_PARAM_TYPE_UINT16 => u32::from(value as u16),
+        T::MAV_PARAM_TYPE_INT16 => u32::from(value as i16 as u16),
+        T::MAV_PARAM_TYPE_UINT32 => value as u32,
+        T::MAV_PARAM_TYPE_INT32 => value as i32 as u32,
+        _ => return value as f32,
+    };
+    f32::from_bits(bits)
+}
+
 /// The parameter a PARAM_VALUE reports, if it is one: id (None if the
 /// name is not a valid id) and value.
 pub fn param_value(msg: &MavMessage) -> Option<(Option<ParamId>, &PARAM_VALUE_DATA)> {
@@ -767,6 +817,28 @@ mod tests {
 
     /// Cell voltages, a total split over the first entries (no cell
     /// monitoring, a pack above 65.5 V), extension cells, and "unknown".
+    #[test]
+    fn integer_parameters_round_trip_in_both_encodings() {
+        use MavParamType as T;
+        for (t, v) in [
+            (T::MAV_PARAM_TYPE_INT32, -1.0),
+            (T::MAV_PARAM_TYPE_INT32, 3.0),
+            (T::MAV_PARAM_TYPE_INT8, -5.0),
+            (T::MAV_PARAM_TYPE_UINT8, 200.0),
+            (T::MAV_PARAM_TYPE_INT16, -300.0),
+            (T::MAV_PARAM_TYPE_UINT32, 70_000.0),
+            (T::MAV_PARAM_TYPE_REAL32, 0.25),
+        ] {
+            for e in [ParamEncoding::CCast, ParamEncoding::Bytewise] {
+                let wire = param_value_encoded(v, t, e);
+                assert_eq!(param_value_decoded(wire, t, e), v, "{t:?} {e:?}");
+            }
+        }
+        // PX4's INT32 3 is not the float 3.
+        let wire = param_value_encoded(3.0, T::MAV_PARAM_TYPE_INT32, ParamEncoding::Bytewise);
+        assert_eq!(wire.to_bits(), 3);
+    }
+
     #[test]
     fn battery_status_readings_sum_the_cells() {
         let mut b = mavlink::dialects::common::BATTERY_STATUS_DATA {

@@ -16,7 +16,7 @@ use mavlink::dialects::common::{
 };
 
 use super::ids::{ComponentId, Identity, SystemId};
-use super::messages::ParamId;
+use super::messages::{ParamEncoding, ParamId, param_value_decoded};
 use crate::units::Seconds;
 use crate::validate::{FieldError, check_positive};
 
@@ -339,10 +339,23 @@ impl AutopilotTracker {
                     at: now,
                 });
             }
-            MavMessage::PARAM_VALUE(v) => match ParamId::from_wire(&v.param_id) {
-                Some(id) if v.param_value.is_finite() => {
+            MavMessage::PARAM_VALUE(v) => match ParamId::from_wire(&v.param_id).map(|id| {
+                // PX4 copies an integer's bytes into the float (whose bits
+                // may then read as NaN).
+                let encoding = if self.flavour == Some(Flavour::Px4) {
+                    ParamEncoding::Bytewise
+                } else {
+                    ParamEncoding::CCast
+                };
+                (
+                    id,
+                    param_value_decoded(v.param_value, v.param_type, encoding),
+                )
+            }) {
+                Some((id, value)) if value.is_finite() => {
+                    let value = value as f32;
                     let reading = ParamReading {
-                        value: v.param_value,
+                        value,
                         param_type: v.param_type,
                         at: now,
                     };
@@ -352,10 +365,7 @@ impl AutopilotTracker {
                         tracing::debug!(%id, "parameter table full: not remembered");
                     }
                     self.param_count = Some(v.param_count);
-                    events.push(TrackerEvent::Param {
-                        id,
-                        value: v.param_value,
-                    });
+                    events.push(TrackerEvent::Param { id, value });
                 }
                 _ => {
                     tracing::debug!(?v.param_id, "ignoring a PARAM_VALUE with an unusable id or value")
@@ -867,6 +877,55 @@ mod tests {
         assert!(feed(&mut t, 4.0, AP, param_value("BAD NAME", 1.0)).is_empty());
         assert!(feed(&mut t, 4.0, AP, param_value("MOT_BAT_VOLT_MAX", f32::NAN)).is_empty());
         assert_eq!(t.param(&params::MOT_BAT_VOLT_MAX).unwrap().value, 0.0);
+    }
+
+    /// PX4 copies an INT32's bytes into the float; ArduPilot converts it.
+    /// The tracker decodes by the flavour its HEARTBEAT gave.
+    #[test]
+    fn px4_integer_parameters_are_decoded_bytewise() {
+        let int = |name: &str, value: i32| {
+            MavMessage::PARAM_VALUE(PARAM_VALUE_DATA {
+                param_value: f32::from_bits(value as u32),
+                param_count: 1,
+                param_index: 0,
+                param_id: ParamId::new(name).unwrap().to_wire(),
+                param_type: MavParamType::MAV_PARAM_TYPE_INT32,
+            })
+        };
+        let mut t = tracker();
+        let mut px4 = heartbeat(false, 0);
+        if let MavMessage::HEARTBEAT(h) = &mut px4 {
+            h.autopilot = MavAutopilot::MAV_AUTOPILOT_PX4;
+        }
+        feed(&mut t, 1.0, AP, px4);
+        let ev = feed(&mut t, 1.1, AP, int("COM_FLTT_LOW_ACT", 3));
+        assert_eq!(
+            ev,
+            vec![TrackerEvent::Param {
+                id: params::COM_FLTT_LOW_ACT,
+                value: 3.0
+            }]
+        );
+        // −1's bits are a NaN: still a value.
+        feed(&mut t, 1.2, AP, int("SOCP_MAV_ID", -1));
+        assert_eq!(
+            t.param(&ParamId::new("SOCP_MAV_ID").unwrap())
+                .unwrap()
+                .value,
+            -1.0
+        );
+        // REAL32 as it is.
+        feed(&mut t, 1.3, AP, param_value("COM_OF_LOSS_T", 0.5));
+        assert_eq!(t.param(&params::COM_OF_LOSS_T).unwrap().value, 0.5);
+        // ArduPilot: the C cast.
+        let mut ap = tracker();
+        feed(&mut ap, 1.0, AP, heartbeat(false, 0));
+        let mut cast = int("GUID_OPTIONS", 0);
+        if let MavMessage::PARAM_VALUE(v) = &mut cast {
+            v.param_value = 8.0;
+        }
+        feed(&mut ap, 1.1, AP, cast);
+        assert_eq!(ap.param(&params::GUID_OPTIONS).unwrap().value, 8.0);
     }
 
     #[test]

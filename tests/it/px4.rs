@@ -23,14 +23,17 @@ use socpilot::sim::autopilot::{
 };
 
 use crate::support::{self, Autopilot, Gcs, says};
+use socpilot::config::Config;
 
 const AP: Identity = Identity::new(SystemId(1), ComponentId::AUTOPILOT);
 const PILOT: Identity = Identity::new(SystemId::GCS, ComponentId::MISSION_PLANNER);
 /// Long enough for a loaded machine; a broken test fails rather than hangs.
 const DEADLINE: Duration = Duration::from_secs(30);
 
-/// The fake PX4 (COM_OF_LOSS_T 0.5 s so socpilot may engage, BAT1_SOURCE
-/// 1 so socpilot's battery is its battery), on its runtime.
+/// The fake PX4 set up as docs/px4.md says (COM_OF_LOSS_T 0.5 s so
+/// socpilot may engage, BAT1_SOURCE 1 so socpilot's battery is its
+/// battery, COM_FLTT_LOW_ACT 0 as PX4 drops socpilot's time remaining), on
+/// its runtime.
 struct Rig {
     runtime: tokio::runtime::Runtime,
     ap: Autopilot,
@@ -46,6 +49,7 @@ impl Rig {
         };
         cfg.params.com_of_loss_t_s = 0.5;
         cfg.params.bat1_source = 1;
+        cfg.params.com_fltt_low_act = 0;
         params(&mut cfg.params);
         let ap = Autopilot::start(&runtime, support::udpin(), cfg);
         Self {
@@ -433,6 +437,7 @@ fn px4_battery_failsafes_act_on_socpilots_soc() {
         ..AutopilotConfig::default()
     };
     cfg.params.bat1_source = 1;
+    cfg.params.com_fltt_low_act = 0;
     cfg.params.com_low_bat_act = 3;
     let mut core = AutopilotCore::new(cfg);
     let battery = Identity::new(SystemId(1), ComponentId::BATTERY);
@@ -480,4 +485,124 @@ fn px4_battery_failsafes_act_on_socpilots_soc() {
     );
     assert_eq!(core.battery_warning(), WARNING_CRITICAL);
     assert_eq!(core.px4_mode(), Some(PX4_AUTO_RTL_CUSTOM_MODE));
+}
+
+/// PX4 and socpilot boot together, socpilot without a state file and with
+/// the default rest time: socpilot sends no BATTERY_STATUS until it knows
+/// the SOC, so PX4 never reads the "unknown" −1 as −1 % (an emergency that
+/// powers a disarmed PX4 off 60 s later, irrevocably). Then a take-off and
+/// a hover without a failsafe.
+#[test]
+fn px4_and_socpilot_boot_together_without_an_emergency_or_a_failsafe() {
+    let rig = Rig::new(|_| {});
+    let daemon = rig.daemon(ThrustMode::Setpoint, |s| {
+        s.config.estimator.rest_time_s = Config::defaults().config.estimator.rest_time_s;
+        assert!(s.config.persistence.state_file.is_none());
+    });
+    // Every reading PX4 takes, from the first: never an emergency.
+    let deadline = Instant::now() + DEADLINE;
+    loop {
+        let (reading, shutdown) =
+            rig.on_core(|c, _| (c.external_battery().cloned(), c.shutdown_at()));
+        assert_eq!(shutdown, None, "PX4 asked to power off: {reading:?}");
+        if let Some(e) = reading {
+            assert!(e.remaining > 0.5, "PX4's first reading: {e:?}");
+            assert_ne!(e.warning, socpilot::sim::autopilot::WARNING_EMERGENCY);
+            break;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "socpilot's BATTERY_STATUS never came"
+        );
+        rig.fly(0.05);
+    }
+    rig.take_off();
+    let hover = rig.fly(10.0);
+    assert!(hover.armed);
+    assert_eq!(
+        hover.px4_mode,
+        Some(PX4_AUTO_LOITER_CUSTOM_MODE),
+        "no failsafe"
+    );
+    assert!(
+        (hover.altitude_m - 2.5).abs() < 0.3,
+        "{} m",
+        hover.altitude_m
+    );
+    assert_eq!(rig.on_core(|c, _| c.shutdown_at()), None);
+    daemon.stop(&rig.runtime);
+}
+
+/// PX4's remaining-flight-time failsafe acts on a time of 0 for socpilot's
+/// battery: with COM_FLTT_LOW_ACT 3 (PX4's default) the vehicle returns
+/// right after take-off. socpilot says so at connection and at arming.
+#[test]
+fn socpilot_warns_of_px4s_remaining_flight_time_trap() {
+    let rig = Rig::new(|p| p.com_fltt_low_act = 3);
+    let daemon = rig.daemon(ThrustMode::Off, |_| {});
+    assert!(
+        rig.heard(DEADLINE, "PX4 ignores socpilot"),
+        "said at connection"
+    );
+    rig.wait_for_external_battery();
+    rig.on_core(|c, now| {
+        c.arm(now).expect("arms");
+        c.set_px4_mode(now, PX4_AUTO_TAKEOFF_CUSTOM_MODE).unwrap();
+    });
+    assert!(
+        rig.heard(Duration::from_secs(5), "PX4 ignores socpilot"),
+        "said at arming"
+    );
+    // As PX4 does: the return a few seconds after take-off.
+    rig.wait_status("the return", |s| {
+        s.px4_mode == Some(PX4_AUTO_RTL_CUSTOM_MODE)
+    });
+    daemon.stop(&rig.runtime);
+}
+
+/// A parameter changed after socpilot read it, without socpilot's link
+/// hearing of it (PX4 answers a ground station's PARAM_SET on that
+/// station's link): socpilot reads its parameters again, so a fixed
+/// COM_OF_LOSS_T lets the override engage without a restart, and one made
+/// too long again releases it, hands the vehicle back and says why.
+#[test]
+fn a_parameter_changed_from_the_ground_is_followed() {
+    let rig = Rig::new(|p| p.com_of_loss_t_s = 2.0);
+    let daemon = rig.daemon(ThrustMode::Setpoint, |_| {});
+    assert!(rig.heard(DEADLINE, "COM_OF_LOSS_T = 2 s"));
+    rig.wait_for_external_battery();
+    rig.take_off();
+    assert!(
+        rig.setpoint_within(Duration::from_secs(2)).is_none(),
+        "streamed with COM_OF_LOSS_T too long"
+    );
+    // Set from elsewhere: no PARAM_VALUE reaches socpilot.
+    rig.on_core(|c, _| {
+        c.set_param(&msgs::params::COM_OF_LOSS_T, 0.5).unwrap();
+    });
+    assert!(
+        rig.heard(Duration::from_secs(15), "OFFBOARD ready"),
+        "the fix seen on the next read"
+    );
+    rig.fly(1.0);
+    assert_eq!(
+        rig.pilot_selects(PX4_OFFBOARD_CUSTOM_MODE),
+        MavResult::MAV_RESULT_ACCEPTED
+    );
+    assert!(rig.heard(Duration::from_secs(3), "override on"));
+    // Made too long again while engaged: released and handed back.
+    rig.on_core(|c, _| {
+        c.set_param(&msgs::params::COM_OF_LOSS_T, 3.0).unwrap();
+    });
+    assert!(rig.heard(Duration::from_secs(15), "COM_OF_LOSS_T = 3 s"));
+    let back = rig.wait_status("the handover", |s| {
+        s.px4_mode != Some(PX4_OFFBOARD_CUSTOM_MODE)
+    });
+    assert_eq!(
+        back.px4_mode,
+        Some(PX4_AUTO_LOITER_CUSTOM_MODE),
+        "the mode before OFFBOARD"
+    );
+    assert!(back.armed);
+    daemon.stop(&rig.runtime);
 }

@@ -7,7 +7,7 @@ use mavlink::dialects::common::{
 
 use super::flight::HOVER_RANGE;
 use super::{AutopilotCore, AutopilotError};
-use crate::link::messages::{ParamId, params};
+use crate::link::messages::{self as msgs, ParamId, params};
 
 /// The fake autopilot's parameters, typed. Each is also reachable through
 /// the MAVLink parameter protocol under its ArduPilot (or PX4) name, in
@@ -644,7 +644,14 @@ impl AutopilotCore {
         };
         let index = listed[wire];
         let before = (PARAMS[index].get)(&self.params);
-        match self.params.set(&id, f64::from(s.param_value)) {
+        let (wire_type, encoding) = self.param_wire(&PARAMS[index]);
+        if self.px4.is_some() && s.param_type != wire_type {
+            // mavlink_parameters.cpp: "param types mismatch", no answer.
+            tracing::debug!(%id, "PARAM_SET of the wrong type: no echo");
+            return Vec::new();
+        }
+        let value = msgs::param_value_decoded(s.param_value, s.param_type, encoding);
+        match self.params.set(&id, value) {
             // ArduPilot saves a PARAM_SET that changes the stored value.
             Ok(_) if (PARAMS[index].get)(&self.params) != before => self.param_saves += 1,
             Ok(_) => {}
@@ -659,14 +666,26 @@ impl AutopilotCore {
             .collect()
     }
 
+    /// The type and encoding a parameter goes out with: PX4 has only
+    /// INT32 and REAL32 and copies an integer's bytes into the float;
+    /// ArduPilot keeps the type and converts the value.
+    fn param_wire(&self, s: &ParamSpec) -> (MavParamType, msgs::ParamEncoding) {
+        match (self.px4.is_some(), s.param_type) {
+            (false, t) => (t, msgs::ParamEncoding::CCast),
+            (true, REAL) => (REAL, msgs::ParamEncoding::Bytewise),
+            (true, _) => (INT32, msgs::ParamEncoding::Bytewise),
+        }
+    }
+
     fn param_value_msg(&self, listed: &[usize], wire: usize) -> MavMessage {
         let s = &PARAMS[listed[wire]];
+        let (param_type, encoding) = self.param_wire(s);
         MavMessage::PARAM_VALUE(PARAM_VALUE_DATA {
-            param_value: (s.get)(&self.params) as f32,
+            param_value: msgs::param_value_encoded((s.get)(&self.params), param_type, encoding),
             param_count: listed.len() as u16,
             param_index: wire as u16,
             param_id: s.id.to_wire(),
-            param_type: s.param_type,
+            param_type,
         })
     }
 }

@@ -483,8 +483,10 @@ impl AutopilotCore {
         }
         if px4.shutdown_at.is_some_and(|at| now >= at) {
             px4.powered_off = true;
-            px4.texts
-                .push((MavSeverity::MAV_SEVERITY_EMERGENCY, "Powering off NOW".into()));
+            px4.texts.push((
+                MavSeverity::MAV_SEVERITY_EMERGENCY,
+                "Powering off NOW".into(),
+            ));
             tracing::debug!("fake PX4: powered off");
             self.armed = false;
             return;
@@ -545,8 +547,10 @@ impl AutopilotCore {
         }
         if !px4.unhealthy_said {
             px4.unhealthy_said = true;
-            px4.texts
-                .push((MavSeverity::MAV_SEVERITY_CRITICAL, "Battery unhealthy".into()));
+            px4.texts.push((
+                MavSeverity::MAV_SEVERITY_CRITICAL,
+                "Battery unhealthy".into(),
+            ));
         }
         if armed && px4.armed_at.is_some_and(|at| now - at < spoolup) {
             tracing::debug!("fake PX4: battery unhealthy in spool-up, disarming");
@@ -563,9 +567,8 @@ impl AutopilotCore {
         } else {
             // battery.cpp's estimate on its own count.
             let amps = self.battery.filtered_a();
-            (amps > 0.1).then(|| {
-                self.soc_pct() / 100.0 * self.params.batt_capacity_mah * 3.6 / amps
-            })
+            (amps > 0.1)
+                .then(|| self.soc_pct() / 100.0 * self.params.batt_capacity_mah * 3.6 / amps)
         };
         let rtl_s = self.sensors.altitude_m.max(0.0) / self.params.mpc_land_speed_mps;
         let act = self.params.com_fltt_low_act;
@@ -582,9 +585,8 @@ impl AutopilotCore {
         let estimate_valid = px4
             .airborne_since
             .is_some_and(|t| now - t >= RTL_ESTIMATE_AFTER_TAKEOFF_S);
-        let low = armed
-            && estimate_valid
-            && remaining_s.is_some_and(|t| t.is_finite() && rtl_s >= t);
+        let low =
+            armed && estimate_valid && remaining_s.is_some_and(|t| t.is_finite() && rtl_s >= t);
         if !low {
             px4.low_remaining_time = false;
             return;
@@ -940,7 +942,9 @@ mod tests {
         let sent = rig.run(1.0);
         assert_eq!(rig.core.battery_warning(), WARNING_EMERGENCY);
         assert!(
-            texts(&sent).iter().any(|t| t.contains("Shutting system down in 60 seconds")),
+            texts(&sent)
+                .iter()
+                .any(|t| t.contains("Shutting system down in 60 seconds")),
             "{:?}",
             texts(&sent)
         );
@@ -953,7 +957,10 @@ mod tests {
         assert_eq!(rig.core.battery_warning(), WARNING_NONE);
         assert!(rig.t > at && rig.core.powered_off());
         assert!(rig.run(2.0).is_empty(), "silent once off");
-        assert!(rig.send(GCS, msgs::arm_disarm(AP, ArmAction::Arm)).is_empty());
+        assert!(
+            rig.send(GCS, msgs::arm_disarm(AP, ArmAction::Arm))
+                .is_empty()
+        );
         // Armed, an emergency lands instead (COM_LOW_BAT_ACT), no shutdown.
         let mut rig = airborne(AutopilotParams {
             com_low_bat_act: 3,
@@ -972,7 +979,11 @@ mod tests {
     fn manual_modes_need_a_manual_control_input() {
         let mut rig = Rig::px4(AutopilotParams::default());
         rig.core.config.rc_receiver = false;
-        for mode in [PX4_POSCTL_CUSTOM_MODE, PX4_ALTCTL_CUSTOM_MODE, PX4_STABILIZED_CUSTOM_MODE] {
+        for mode in [
+            PX4_POSCTL_CUSTOM_MODE,
+            PX4_ALTCTL_CUSTOM_MODE,
+            PX4_STABILIZED_CUSTOM_MODE,
+        ] {
             assert_eq!(
                 set_mode(&mut rig, mode),
                 MavResult::MAV_RESULT_TEMPORARILY_REJECTED
@@ -980,7 +991,8 @@ mod tests {
         }
         let said = texts(&rig.run(0.1));
         assert!(
-            said.iter().any(|t| t == "Switching to Position is currently not available"),
+            said.iter()
+                .any(|t| t == "Switching to Position is currently not available"),
             "{said:?}"
         );
         assert_eq!(
@@ -1015,7 +1027,11 @@ mod tests {
         assert_eq!(set_mode(&mut rig, OFFBOARD), MavResult::MAV_RESULT_ACCEPTED);
         rig.run(4.0);
         assert_eq!(rig.core.px4_mode(), Some(PX4_POSCTL_CUSTOM_MODE));
-        assert!(rig.plant.altitude_m < start - 1.0, "{} m", rig.plant.altitude_m);
+        assert!(
+            rig.plant.altitude_m < start - 1.0,
+            "{} m",
+            rig.plant.altitude_m
+        );
     }
 
     /// An external battery silent for 5 s is unhealthy: arming refused, a
