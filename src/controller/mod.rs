@@ -1015,6 +1015,54 @@ mod tests {
     use super::*;
     use crate::link::telemetry::STATUSTEXT_CHUNK_BYTES;
 
+    /// The BATTERY_STATUS among `out`, if one.
+    fn battery_status_in(out: &[Action]) -> Option<mavlink::dialects::common::BATTERY_STATUS_DATA> {
+        out.iter().find_map(|a| match a {
+            Action::Send {
+                msg: MavMessage::BATTERY_STATUS(b),
+                ..
+            } => Some(b.clone()),
+            _ => None,
+        })
+    }
+
+    /// No BATTERY_STATUS while the SOC is unknown (PX4 would read the
+    /// "unknown" −1 as an emergency): not before the first sample, not in
+    /// the rest at boot; then one with a real SOC. Started under load (a
+    /// restart in the air without a state file), it is sent at once.
+    #[test]
+    fn battery_status_waits_for_a_known_soc() {
+        let cfg = crate::config::Config::defaults();
+        let rest = cfg.config.estimator.rest_time_s;
+        let mut c = Controller::new(cfg.clone(), Seconds(0.0));
+        let mut out = Vec::new();
+        c.battery_status(Seconds(0.5), &mut out);
+        assert_eq!(battery_status_in(&out), None, "before any sample");
+        assert!(
+            out.iter().any(|a| matches!(a, Action::Send { msg: MavMessage::NAMED_VALUE_FLOAT(_), .. })),
+            "SOCP_KB still goes out"
+        );
+        let mut t = 0.0;
+        let mut first = None;
+        while first.is_none() && t < rest + 2.0 {
+            t += 0.01;
+            c.on_sample(&Sample::new(Seconds(t), Volts(16.4), Amps(0.2)));
+            let mut out = Vec::new();
+            c.battery_status(Seconds(t), &mut out);
+            first = battery_status_in(&out).map(|b| (t, b));
+        }
+        let (at, b) = first.expect("sent once the SOC is known");
+        assert!(at >= rest, "sent at {at} s, before the {rest} s rest");
+        assert!((0..=100).contains(&b.battery_remaining), "{b:?}");
+        // In the air: the first loaded sample gives a first estimate.
+        let mut c = Controller::new(cfg, Seconds(0.0));
+        c.on_sample(&Sample::new(Seconds(0.01), Volts(15.2), Amps(25.0)));
+        let mut out = Vec::new();
+        c.battery_status(Seconds(0.01), &mut out);
+        let b = battery_status_in(&out).expect("under load: at once");
+        assert!((1..=100).contains(&b.battery_remaining), "{b:?}");
+    }
+
     /// Every release reason, the match making a new one fail to compile
     /// until it is listed here.
     fn all_reasons() -> Vec<ReleaseReason> {
