@@ -22,7 +22,7 @@
 //! `thrust.enter_offboard`, and once the pre-OFFBOARD stream PX4 needs has
 //! flowed (see `offboard`).
 
-use mavlink::dialects::common::{MavMessage, MavSeverity};
+use mavlink::dialects::common::{COMMAND_ACK_DATA, MavCmd, MavMessage, MavResult, MavSeverity};
 
 use super::{ALTITUDE_MAX_AGE, Action, Controller, THROTTLE_MAX_AGE};
 use crate::config::FallbackMode;
@@ -141,6 +141,59 @@ impl Controller {
             Handover::Reentering { .. } => {}
             _ => {}
         }
+    }
+
+    /// PX4 answered a mode change. A handover to a mode that needs a
+    /// manual control input (ALTCTL, POSCTL: the default fallback without
+    /// a previous mode) is refused on a vehicle without RC; rather than
+    /// retrying it and leaving the vehicle to PX4's offboard-loss fallback
+    /// (POSCTL again, which sinks without RC), socpilot hands it to
+    /// AUTO.LOITER at once, which needs none.
+    pub(super) fn on_command_ack(
+        &mut self,
+        now: Seconds,
+        ack: &COMMAND_ACK_DATA,
+        out: &mut Vec<Action>,
+    ) {
+        let Handover::Switching {
+            to,
+            reason,
+            since,
+            hold,
+            ..
+        } = self.handover
+        else {
+            return;
+        };
+        if ack.command != MavCmd::MAV_CMD_DO_SET_MODE
+            || matches!(
+                ack.result,
+                MavResult::MAV_RESULT_ACCEPTED | MavResult::MAV_RESULT_IN_PROGRESS
+            )
+            || self.tracker.flavour() != Some(Flavour::Px4)
+            || !messages::px4_mode_needs_manual_input(to)
+        {
+            return;
+        }
+        let loiter = messages::PX4_AUTO_LOITER_CUSTOM_MODE;
+        self.statustext(
+            MavSeverity::MAV_SEVERITY_WARNING,
+            &format!(
+                "PX4 refused {} (no RC?): handing the vehicle to {} instead",
+                self.mode_name(to),
+                self.mode_name(loiter)
+            ),
+            out,
+        );
+        self.send(self.companion, self.set_mode_message(loiter), out);
+        self.handover = Handover::Switching {
+            to: loiter,
+            reason,
+            since,
+            last_sent: now,
+            attempts: 1,
+            hold,
+        };
     }
 
     /// The override let go for `reason` in set-point mode, at `now`.

@@ -571,6 +571,7 @@ impl Controller {
                 TrackerEvent::Param { id, value } => self.on_param(&id, value, out),
                 TrackerEvent::ModeChanged { custom_mode } => self.on_mode_changed(custom_mode, out),
                 TrackerEvent::ArmedChanged { armed: true } => self.say_flight_time_trap(out),
+                TrackerEvent::CommandAck(ack) => self.on_command_ack(now, &ack, out),
                 _ => {}
             }
         }
@@ -1039,7 +1040,13 @@ mod tests {
         c.battery_status(Seconds(0.5), &mut out);
         assert_eq!(battery_status_in(&out), None, "before any sample");
         assert!(
-            out.iter().any(|a| matches!(a, Action::Send { msg: MavMessage::NAMED_VALUE_FLOAT(_), .. })),
+            out.iter().any(|a| matches!(
+                a,
+                Action::Send {
+                    msg: MavMessage::NAMED_VALUE_FLOAT(_),
+                    ..
+                }
+            )),
             "SOCP_KB still goes out"
         );
         let mut t = 0.0;

@@ -54,6 +54,19 @@ pub const PX4_AUTO_RTL_CUSTOM_MODE: u32 = px4_auto_mode(5);
 /// PX4's AUTO.LAND.
 pub const PX4_AUTO_LAND_CUSTOM_MODE: u32 = px4_auto_mode(6);
 
+/// PX4's modes that need a manual control input (commander's mode
+/// requirements: RC or a MAVLink joystick): MANUAL, STABILIZED, ALTCTL,
+/// POSCTL. PX4 refuses them without one, and cannot fly them.
+pub fn px4_mode_needs_manual_input(custom_mode: u32) -> bool {
+    matches!(
+        custom_mode,
+        PX4_MANUAL_CUSTOM_MODE
+            | PX4_STABILIZED_CUSTOM_MODE
+            | PX4_ALTCTL_CUSTOM_MODE
+            | PX4_POSCTL_CUSTOM_MODE
+    )
+}
+
 /// PX4's AUTO main mode with sub mode `sub`, as a HEARTBEAT custom mode.
 pub const fn px4_auto_mode(sub: u32) -> u32 {
     ((sub & 0xff) << 24) | (4 << 16)

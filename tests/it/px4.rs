@@ -42,6 +42,10 @@ struct Rig {
 
 impl Rig {
     fn new(params: impl FnOnce(&mut AutopilotParams)) -> Self {
+        Self::with_config(|c| params(&mut c.params))
+    }
+
+    fn with_config(config: impl FnOnce(&mut AutopilotConfig)) -> Self {
         let runtime = support::runtime();
         let mut cfg = AutopilotConfig {
             firmware: Firmware::Px4,
@@ -50,7 +54,7 @@ impl Rig {
         cfg.params.com_of_loss_t_s = 0.5;
         cfg.params.bat1_source = 1;
         cfg.params.com_fltt_low_act = 0;
-        params(&mut cfg.params);
+        config(&mut cfg);
         let ap = Autopilot::start(&runtime, support::udpin(), cfg);
         Self {
             runtime,
@@ -604,5 +608,44 @@ fn a_parameter_changed_from_the_ground_is_followed() {
         "the mode before OFFBOARD"
     );
     assert!(back.armed);
+    daemon.stop(&rig.runtime);
+}
+
+/// A vehicle without RC: PX4 refuses ALTCTL (the `alt_hold` fallback), so
+/// socpilot hands it to AUTO.LOITER instead of leaving it to PX4's
+/// offboard-loss fallback, which sinks in POSCTL without RC.
+#[test]
+fn without_rc_a_refused_fallback_becomes_auto_loiter() {
+    let rig = Rig::with_config(|c| c.rc_receiver = false);
+    let daemon = rig.daemon(ThrustMode::Setpoint, |s| {
+        s.config.safety.fallback_mode = socpilot::config::FallbackMode::AltHold;
+    });
+    rig.wait_for_external_battery();
+    rig.take_off();
+    assert!(rig.heard(Duration::from_secs(5), "OFFBOARD ready"));
+    rig.fly(1.0);
+    assert_eq!(
+        rig.pilot_selects(PX4_OFFBOARD_CUSTOM_MODE),
+        MavResult::MAV_RESULT_ACCEPTED
+    );
+    assert!(rig.heard(Duration::from_secs(3), "override on"));
+    let engaged = rig.fly(2.0);
+    // PX4's own sag compensation turned on: socpilot must let go.
+    rig.on_core(|c, _| {
+        c.set_param(&msgs::params::MC_BAT_SCALE_EN, 1.0).unwrap();
+    });
+    assert!(rig.heard(Duration::from_secs(15), "no RC?"));
+    let back = rig.wait_status("the handover", |s| {
+        s.px4_mode == Some(PX4_AUTO_LOITER_CUSTOM_MODE)
+    });
+    assert!(back.armed);
+    let later = rig.fly(5.0);
+    assert_eq!(later.px4_mode, Some(PX4_AUTO_LOITER_CUSTOM_MODE));
+    assert!(
+        (later.altitude_m - engaged.altitude_m).abs() < 0.4,
+        "{} m, held at {} m",
+        later.altitude_m,
+        engaged.altitude_m
+    );
     daemon.stop(&rig.runtime);
 }

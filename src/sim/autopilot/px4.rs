@@ -188,18 +188,6 @@ fn flown_as(custom_mode: u32) -> Option<CopterMode> {
     }
 }
 
-/// PX4's modes that need a manual control input (commander's mode
-/// requirements: MANUAL, STABILIZED, ALTCTL, POSCTL).
-pub fn needs_manual_input(custom_mode: u32) -> bool {
-    matches!(
-        custom_mode,
-        PX4_MANUAL_CUSTOM_MODE
-            | PX4_STABILIZED_CUSTOM_MODE
-            | PX4_ALTCTL_CUSTOM_MODE
-            | PX4_POSCTL_CUSTOM_MODE
-    )
-}
-
 /// The mode's name as PX4's messages say it.
 fn px4_mode_title(custom_mode: u32) -> &'static str {
     match custom_mode {
@@ -250,7 +238,7 @@ impl AutopilotCore {
         if self.px4.is_none() || flown_as(custom_mode).is_none() {
             return Err(AutopilotError::UnknownMode(custom_mode));
         }
-        if needs_manual_input(custom_mode) && !self.px4_manual_input(now) {
+        if msgs::px4_mode_needs_manual_input(custom_mode) && !self.px4_manual_input(now) {
             let text = format!(
                 "Switching to {} is currently not available",
                 px4_mode_title(custom_mode)
@@ -467,7 +455,7 @@ impl AutopilotCore {
             || mode == PX4_AUTO_RTL_CUSTOM_MODE
             // A manual mode a failsafe fell back to without a manual
             // input: it cannot hold, and sinks.
-            || (needs_manual_input(mode) && !self.px4_manual_input(self.now));
+            || (msgs::px4_mode_needs_manual_input(mode) && !self.px4_manual_input(self.now));
         descends.then(|| -self.params.mpc_land_speed_mps)
     }
 
