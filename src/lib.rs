@@ -26,7 +26,8 @@
 //!    persistence around the controller core), then [`sim`] (the simulated
 //!    world, the fake autopilot, the lockstep and real-time scenarios, which
 //!    drive the same core and daemon), [`bench`](mod@bench) (accuracy,
-//!    latency, transitions under faults), [`calibrate`] and [`monitor`].
+//!    latency, transitions under faults), [`calibrate`], [`monitor`] and
+//!    [`preflight`] (checking an autopilot's set-up before flight).
 //! 7. [`cli`]: the subcommands and the one map from errors to exit codes.
 
 pub mod battery;
@@ -42,6 +43,7 @@ pub mod link;
 pub mod monitor;
 pub mod pipeline;
 pub mod plot;
+pub mod preflight;
 pub mod replay;
 pub mod sample;
 pub mod sim;

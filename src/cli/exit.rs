@@ -2,13 +2,15 @@
 //! README's "Exit codes" paragraph says: 0 success, 2 bad arguments, 65 a
 //! log that cannot be used, 66 a log that cannot be read, 69 a device,
 //! endpoint or signing key that cannot be used, 73 a state directory or an
-//! output that cannot be written, 78 a bad configuration or profile; 1 for
-//! anything else (standard output, the runtime, a run that failed).
+//! output that cannot be written, 78 a bad configuration or profile; 3 a
+//! preflight that found what must be fixed before flight; 1 for anything
+//! else (standard output, the runtime, a run that failed).
 
 use super::CliError;
 use super::bench::BenchError;
 use super::calibrate::CalibrateCmdError;
 use super::config::ConfigCmdError;
+use super::preflight::PreflightCmdError;
 use super::probe::ProbeError;
 use super::profiles::ProfilesError;
 use super::replay::ReplayCmdError;
@@ -25,6 +27,8 @@ use crate::sim::realtime::RealtimeError;
 pub const FAILURE: u8 = 1;
 /// A bad command-line value (as clap's own usage errors).
 pub const USAGE: u8 = 2;
+/// `socpilot preflight` ran and found errors: not ready to fly.
+pub const NOT_READY: u8 = 3;
 /// sysexits' EX_DATAERR: the log (or what it implies) is unusable.
 pub const DATAERR: u8 = 65;
 /// sysexits' EX_NOINPUT: the log cannot be opened or read.
@@ -60,6 +64,7 @@ pub fn code(e: &CliError) -> u8 {
         },
         CliError::Monitor(e) => monitor(&e.0),
         CliError::Replay(e) => replay(e),
+        CliError::Preflight(e) => preflight(e),
         CliError::Run(e) => match e {
             RunError::Config(_) => CONFIG,
             RunError::Runtime(_) => FAILURE,
@@ -145,6 +150,17 @@ fn monitor(e: &MonitorError) -> u8 {
         MonitorError::Open { .. } => UNAVAILABLE,
         MonitorError::Table(_) => USAGE,
         MonitorError::Csv { .. } | MonitorError::Stdout(_) | MonitorError::Start(_) => FAILURE,
+    }
+}
+
+fn preflight(e: &PreflightCmdError) -> u8 {
+    match e {
+        PreflightCmdError::NotReady { .. } => NOT_READY,
+        PreflightCmdError::Config(_) => CONFIG,
+        // The endpoint, no autopilot on it, the signing key.
+        PreflightCmdError::Session(_) => UNAVAILABLE,
+        PreflightCmdError::Write { .. } => CANTCREAT,
+        PreflightCmdError::Start(_) | PreflightCmdError::Stdout(_) => FAILURE,
     }
 }
 
@@ -283,6 +299,32 @@ mod tests {
         assert_eq!(daemon(writer), CANTCREAT);
         assert_eq!(daemon(DaemonError::NoSimulatedPack), UNAVAILABLE);
         assert_eq!(daemon(DaemonError::ThreadLost), UNAVAILABLE);
+    }
+
+    #[test]
+    fn preflight_errors_get_their_codes() {
+        use crate::preflight::SessionError;
+        let preflight = |e| code(&CliError::Preflight(e));
+        assert_eq!(
+            preflight(PreflightCmdError::NotReady { errors: 2 }),
+            NOT_READY
+        );
+        let unheard = SessionError::NoAutopilot {
+            endpoint: "udpout:127.0.0.1:1".into(),
+            seconds: 10.0,
+            detail: String::new(),
+        };
+        assert_eq!(preflight(unheard.into()), UNAVAILABLE);
+        let write = PreflightCmdError::Write {
+            path: "out.param".into(),
+            source: std::io::Error::from(std::io::ErrorKind::PermissionDenied),
+        };
+        assert_eq!(preflight(write), CANTCREAT);
+        let config = crate::config::ConfigError::Read {
+            path: "c.toml".into(),
+            source: std::io::Error::from(std::io::ErrorKind::NotFound),
+        };
+        assert_eq!(preflight(PreflightCmdError::Config(config)), CONFIG);
     }
 
     #[test]

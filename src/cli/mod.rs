@@ -10,6 +10,7 @@ pub mod exit;
 mod monitor;
 mod output;
 mod plot;
+mod preflight;
 mod probe;
 mod profiles;
 mod replay;
@@ -31,6 +32,7 @@ pub use config::{ConfigAction, ConfigCmdError, InvalidConfig};
 pub use monitor::MonitorCmdError;
 pub use output::StdoutError;
 pub use plot::PlotArgs;
+pub use preflight::{PreflightArgs, PreflightCmdError};
 pub use probe::ProbeError;
 pub use profiles::{InvalidProfile, NewArgs, ProfilesAction, ProfilesError, profile_line};
 pub use replay::{ReplayArgs, ReplayCmdError};
@@ -115,6 +117,10 @@ pub enum Command {
     /// endpoint (SOC, voltage, current, charge state, faults, kb, age), as a
     /// live table, text lines, JSON or CSV.
     Monitor(crate::monitor::MonitorArgs),
+    /// Before flight: connect as a ground station, read the autopilot's
+    /// parameters and check everything the configured mode needs on it
+    /// (never writes one); exit 0 when ready to fly.
+    Preflight(PreflightArgs),
 }
 
 /// Why a subcommand failed: one variant per subcommand.
@@ -138,6 +144,8 @@ pub enum CliError {
     Run(#[from] RunError),
     #[error(transparent)]
     Replay(#[from] ReplayCmdError),
+    #[error(transparent)]
+    Preflight(#[from] PreflightCmdError),
 }
 
 /// Runs the parsed command line: says on standard error why it failed, if
@@ -169,6 +177,7 @@ fn dispatch(command: Command) -> Result<(), CliError> {
         Command::Plot(args) => plot::run(&args)?,
         Command::Replay(args) => replay::run(&args)?,
         Command::Monitor(args) => monitor::run(&args)?,
+        Command::Preflight(args) => preflight::run(&args)?,
     }
     Ok(())
 }

@@ -29,6 +29,7 @@ mod handover;
 mod offboard;
 mod over_range;
 mod setup;
+pub use setup::guided_timeout_param;
 mod spikes;
 
 use mavlink::MavHeader;
@@ -129,7 +130,7 @@ const HOVER_BRIDGE_MAX_AGE: Seconds = Seconds(3.0);
 /// the cascade flies as at 50 Hz (spread 1.025, overshoot 0.03 m); at 0.2 s
 /// it overshoots 0.5 m and holds a hover only within 0.9 m. socpilot asks
 /// for 50 Hz.
-const MAX_ALTITUDE_PERIOD_S: f64 = 0.15;
+pub const MAX_ALTITUDE_PERIOD_S: f64 = 0.15;
 /// How often the hover value is repeated to the script while engaged
 /// (its timeout is 3 s).
 const HOVER_BRIDGE_REPEAT: Seconds = Seconds(1.0);

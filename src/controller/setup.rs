@@ -30,7 +30,7 @@ const MSG_EXTENDED_SYS_STATE: u32 = 245;
 const GUIDED_TIMEOUT_ASK_EVERY_S: f64 = 2.0;
 
 /// The autopilot's guided (offboard) set-point timeout parameter.
-fn guided_timeout_param(flavour: Flavour) -> ParamId {
+pub fn guided_timeout_param(flavour: Flavour) -> ParamId {
     match flavour {
         Flavour::Px4 => params::COM_OF_LOSS_T,
         _ => params::GUID_TIMEOUT,

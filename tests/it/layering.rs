@@ -24,6 +24,7 @@ const LAYERS: &[&str] = &[
     "replay",
     "calibrate",
     "monitor",
+    "preflight",
     "cli",
 ];
 

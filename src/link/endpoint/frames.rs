@@ -87,6 +87,7 @@ impl<'a, R: AsyncRead + Unpin> FrameReader<'a, R> {
                         v1.payload(),
                         header(v1.system_id().into(), v1.component_id(), v1.sequence()),
                         false,
+                        false,
                     ),
                     (_, Some((v, clock))) => {
                         let mut v = v.lock().unwrap_or_else(|e| e.into_inner());
@@ -127,6 +128,9 @@ pub struct Accepted {
     pub msg: MavMessage,
     /// Whether its signature was verified (see [`Received::signed`](super::Received::signed)).
     pub signed: bool,
+    /// Whether it carried a signature at all, verified or not (see
+    /// [`Received::carried_signature`](super::Received::carried_signature)).
+    pub carried_signature: bool,
 }
 
 /// Why a CRC-valid frame was not passed on; counted in [`Rejected`](super::Rejected).
@@ -171,6 +175,7 @@ fn classify(
         v2.payload(),
         header(v2.system_id(), v2.component_id(), v2.sequence()),
         is_signed && verifying,
+        is_signed,
     )
 }
 
@@ -189,12 +194,14 @@ fn decoded(
     payload: &[u8],
     header: MavHeader,
     signed: bool,
+    carried_signature: bool,
 ) -> Result<Accepted, Rejection> {
     match MavMessage::parse(version, message_id, payload) {
         Ok(msg) => Ok(Accepted {
             header,
             msg,
             signed,
+            carried_signature,
         }),
         Err(_) => Err(Rejection::Undecodable),
     }
@@ -262,7 +269,18 @@ mod tests {
         ));
         assert!(matches!(
             classify(&s, None),
-            Ok(Accepted { signed: false, .. })
+            Ok(Accepted {
+                signed: false,
+                carried_signature: true,
+                ..
+            })
+        ));
+        assert!(matches!(
+            classify(&u, None),
+            Ok(Accepted {
+                carried_signature: false,
+                ..
+            })
         ));
         let mut v1 = Vec::new();
         mavlink::write_v1_msg(&mut v1, h, &heartbeat()).unwrap();

@@ -109,12 +109,14 @@ pub(super) async fn session(
                     header,
                     msg,
                     signed,
+                    carried_signature,
                 }) => (
                     Some(Received {
                         endpoint: ctx.id,
                         header,
                         msg,
                         signed,
+                        carried_signature,
                     }),
                     None,
                 ),

@@ -134,6 +134,10 @@ pub struct Received {
     /// Whether the frame carried a signature verified with the link's key
     /// (always `false` without signing configured).
     pub signed: bool,
+    /// Whether the frame carried a signature, verified or not: without a
+    /// key a signed frame is accepted unverified, and only this tells that
+    /// its sender signs (and so would refuse unsigned replies).
+    pub carried_signature: bool,
 }
 
 impl Rejected {
