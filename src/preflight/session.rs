@@ -7,7 +7,8 @@
 //!   ground station and trips a GCS failsafe when preflight quits); a
 //!   `udpin` autopilot (mavlink-router, the fake) replies only to a peer
 //!   that has sent it something.
-//! - Parameters: PARAM_REQUEST_LIST (asked again while nothing answers),
+//! - Parameters: PARAM_REQUEST_LIST (asked again while nothing answers,
+//!   up to five times),
 //!   then, once the list goes quiet, PARAM_REQUEST_READ by index for every
 //!   index missing, a batch at a time, until all are in or the time is up.
 //!   It never sends PARAM_SET.
@@ -53,6 +54,9 @@ const HEARTBEAT: Duration = Duration::from_secs(1);
 /// How long the parameter stream may pause before the missing ones are
 /// asked for one by one (or the list again, if nothing came).
 const PARAM_QUIET: Duration = Duration::from_millis(700);
+/// PARAM_REQUEST_LISTs sent before an autopilot that answers none is
+/// given up on (it may be refusing preflight's frames: signing).
+const MAX_LISTS: u32 = 5;
 /// Indices asked for at once by PARAM_REQUEST_READ.
 const READ_BATCH: usize = 16;
 /// PARAM_VALUE's index for a parameter read by name, not in the list.
@@ -275,6 +279,9 @@ impl<'a> Session<'a> {
                 _ = heartbeat.tick() => { self.send(&beat); continue; }
                 () = tokio::time::sleep_until(deadline) => break,
                 () = tokio::time::sleep_until(quiet_at) => {
+                    if dl.count.is_none() && dl.lists >= MAX_LISTS {
+                        break;
+                    }
                     self.ask_again(autopilot, &mut dl);
                     continue;
                 }

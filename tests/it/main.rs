@@ -30,6 +30,7 @@ mod lockstep_daemon;
 mod measured_data;
 mod monitor;
 mod power_module;
+mod preflight;
 mod probe;
 mod profiles_new;
 mod px4;
