@@ -124,6 +124,9 @@ pub fn number(v: f64) -> String {
 #[derive(Debug, Clone, Copy)]
 enum Want {
     Eq(f64),
+    /// 0 or below: off (MOT_BAT_VOLT_MAX, whose value above 0 the daemon
+    /// takes for the autopilot's own compensation).
+    Off,
     AtMost(f64),
     /// Within `tol` of the value.
     Near(f64, f64),
@@ -137,6 +140,7 @@ impl Want {
     fn ok(self, v: f64) -> bool {
         match self {
             Self::Eq(w) => v == w,
+            Self::Off => v <= 0.0,
             Self::AtMost(w) => v <= w,
             Self::Near(w, tol) => (v - w).abs() <= tol,
             Self::Bits(b) => v >= 0.0 && (v as u32) & b == b,
@@ -147,6 +151,7 @@ impl Want {
     fn words(self) -> String {
         match self {
             Self::Eq(w) => number(w),
+            Self::Off => "0 (off)".to_string(),
             Self::AtMost(w) => format!("≤ {}", number(w)),
             Self::Near(w, tol) => format!("{} (± {})", number(w), number(tol)),
             Self::Bits(b) => format!("bit {} set (+{b})", b.trailing_zeros()),
@@ -157,6 +162,7 @@ impl Want {
     fn recommended(self, v: Option<f64>) -> Option<f64> {
         match self {
             Self::Eq(w) | Self::AtMost(w) | Self::Near(w, _) => Some(w),
+            Self::Off => Some(0.0),
             Self::Bits(b) => Some(f64::from(v.map_or(0, |v| v.max(0.0) as u32) | b)),
             Self::Not(_, r) => r,
         }
@@ -403,7 +409,7 @@ impl Rules<'_> {
         let px4 = self.f.flavour == Flavour::Px4;
         self.param(
             params::MOT_BAT_VOLT_MAX.as_str(),
-            Want::Eq(0.0),
+            Want::Off,
             "ArduPilot's own voltage compensation on top of kb(SOC) compensates twice: \
              socpilot refuses to compensate while it is set",
             Severity::Error,
