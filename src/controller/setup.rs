@@ -88,7 +88,7 @@ impl FlightTimeTrap {
 }
 
 /// The autopilot's guided (offboard) set-point timeout parameter.
-fn guided_timeout_param(flavour: Flavour) -> ParamId {
+pub fn guided_timeout_param(flavour: Flavour) -> ParamId {
     match flavour {
         Flavour::Px4 => params::COM_OF_LOSS_T,
         _ => params::GUID_TIMEOUT,
