@@ -18,7 +18,7 @@ const RES_EST_TC_2: f64 = 0.1;
 /// moves when the current does (update_resistance_estimate): what makes
 /// its resting voltage, terminal voltage plus current × resistance.
 #[derive(Debug, Clone)]
-struct Resistance {
+pub(super) struct Resistance {
     ohm: f64,
     current_max: f64,
     voltage_filt: f64,
@@ -31,7 +31,7 @@ struct Resistance {
 }
 
 impl Resistance {
-    const NONE: Self = Self {
+    pub(super) const NONE: Self = Self {
         ohm: 0.0,
         current_max: 0.0,
         voltage_filt: 0.0,
@@ -44,7 +44,7 @@ impl Resistance {
     };
 
     /// One 10 Hz read of `v` and `a`, `interval` s after the last.
-    fn update(&mut self, v: f64, a: f64, interval: f64) {
+    pub(super) fn update(&mut self, v: f64, a: f64, interval: f64) {
         if !self.started {
             self.started = true;
             self.voltage_filt = v;
@@ -74,6 +74,11 @@ impl Resistance {
         }
         // AP_BattMonitor::voltage_resting_estimate: never below the reading.
         self.resting_v = v.max(v + a * self.ohm);
+    }
+
+    /// The resting voltage of the last update, V (0 before the first).
+    pub(super) fn resting_v(&self) -> f64 {
+        self.resting_v
     }
 }
 

@@ -89,6 +89,7 @@ impl AutopilotCore {
             }
             MavMessage::BATTERY_STATUS(b) => {
                 self.px4_battery_status(now, sender, b);
+                self.script_battery_status(now, sender, b);
                 Vec::new()
             }
             MavMessage::RC_CHANNELS_OVERRIDE(o) => {

@@ -45,6 +45,8 @@ impl AutopilotCore {
 
         // PX4's offboard loss, take-off end, landing, battery failsafe.
         self.px4_step(now);
+        // BATT_MONITOR = 29: the script, the monitor, the battery failsafe.
+        self.scripting_battery_step(now);
         // Expire set-points and overrides (PX4 has no GUID_TIMEOUT).
         if let Some((_, at)) = self.guided
             && self.px4.is_none()
@@ -72,7 +74,8 @@ impl AutopilotCore {
                     None => (self.pilot_throttle, ThrottleSource::Pilot),
                 },
                 CopterMode::AltHold => {
-                    let input = match (self.px4_descent(), self.rc_override_active(now)) {
+                    let descent = self.px4_descent().or(self.failsafe_descent(now));
+                    let input = match (descent, self.rc_override_active(now)) {
                         (Some(descent), _) => LoopInput::ClimbRate(descent),
                         (None, Some(stick)) => LoopInput::ClimbRate(self.stick_climb_rate(stick)),
                         (None, None) => LoopInput::Altitude,

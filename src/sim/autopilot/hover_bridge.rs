@@ -18,8 +18,10 @@ use super::motors::HOVER_RANGE;
 use crate::link::messages::{self, HOVER_BRIDGE_NAME, HOVER_BRIDGE_REPORT};
 use crate::link::telemetry::named_float;
 
-/// The script's SOCP_TIMEOUT default, s.
-pub const TIMEOUT_S: f64 = 3.0;
+/// The script's SOCP_TIMEOUT default, s, for the tests (the value flown
+/// is `AutopilotParams::socp`'s).
+#[cfg(test)]
+pub const TIMEOUT_S: f64 = 5.0;
 /// The script's bounds on socpilot's value, times the vehicle's own.
 const SCALE: (f64, f64) = (0.8, 1.5);
 /// How often the script reports the value flying, s.
@@ -79,7 +81,8 @@ impl HoverBridge {
         time_boot_ms: u32,
     ) -> Option<MavMessage> {
         if self.own.is_some() {
-            let silent = self.last_rx.is_none_or(|t| now - t > TIMEOUT_S);
+            let timeout_s = p.socp.timeout_ms / 1000.0;
+            let silent = self.last_rx.is_none_or(|t| now - t > timeout_s);
             if silent || !armed {
                 self.restore(p);
             }

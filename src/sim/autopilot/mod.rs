@@ -51,6 +51,7 @@
 //! ([`Firmware::Px4`]: PX4's modes, OFFBOARD entry and loss, external
 //! battery and battery failsafe over the same vehicle).
 
+mod batt_monitor;
 mod battery;
 mod commands;
 mod flight;
@@ -62,6 +63,7 @@ mod pid;
 mod poscontrol;
 mod power_module;
 mod px4;
+mod script_battery;
 mod telemetry;
 #[cfg(test)]
 mod test_rig;
@@ -70,6 +72,7 @@ use crate::link::ids::{ComponentId, Identity, SystemId};
 use crate::link::messages::{CopterMode, ParamId};
 use crate::units::Seconds;
 
+pub use batt_monitor::Failsafe as BatteryFailsafe;
 pub use battery::PX4_SCALE_RANGE;
 pub use commands::{RC_THROTTLE_MAX_US, RC_THROTTLE_MIN_US};
 pub use modes::{LANDED_ALTITUDE_M, LANDED_CLIMB_MPS};
@@ -139,6 +142,9 @@ pub enum AutopilotError {
     TemporarilyRejected(&'static str),
     #[error("message {0} cannot be streamed")]
     UnknownStream(u32),
+    /// An arming check failed (ArduPilot's PreArm text).
+    #[error("{0}")]
+    ArmingCheck(String),
 }
 
 /// Who decides the throttle right now.
@@ -264,6 +270,9 @@ pub struct AutopilotCore {
     param_saves: u64,
     /// The PX4 flavour's state (None on ArduCopter).
     px4: Option<px4::Px4State>,
+    /// BATT_MONITOR = 29: socpilot's script, ArduPilot's monitor on it,
+    /// the battery failsafe's mode.
+    ap_battery: batt_monitor::ScriptingBattery,
 }
 
 impl AutopilotCore {
@@ -299,6 +308,7 @@ impl AutopilotCore {
             param_saves: 0,
             streams: Stream::defaults(firmware),
             px4: (firmware == Firmware::Px4).then(px4::Px4State::new),
+            ap_battery: batt_monitor::ScriptingBattery::default(),
         }
     }
 

@@ -17,6 +17,7 @@ impl AutopilotCore {
         self.clock(now);
         if !self.armed {
             self.px4_may_arm()?;
+            self.scripting_battery_may_arm()?;
             self.armed = true;
             self.integral = 0.0;
             self.target_m = self.sensors.altitude_m;
@@ -47,6 +48,8 @@ impl AutopilotCore {
     /// [`set_altitude_target`](Self::set_altitude_target) after this.
     pub fn set_mode(&mut self, now: Seconds, mode: CopterMode) {
         self.clock(now);
+        // Any mode change ends a battery failsafe's LAND or RTL.
+        self.ap_battery.mode = None;
         if mode == self.mode {
             return;
         }

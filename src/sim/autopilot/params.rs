@@ -309,8 +309,10 @@ pub struct ScriptParams {
     pub compid: u8,
     /// SOCP_MAV_ID: the BATTERY_STATUS id taken; -1 any. Default 0.
     pub mav_id: i16,
-    /// SOCP_TIMEOUT: ms without a message before the battery is unhealthy.
-    /// Default 3000.
+    /// SOCP_TIMEOUT: ms without a message before the battery is unhealthy
+    /// (until then the script hands the last state over again). Default
+    /// 5000: a socpilot restart (systemd's RestartSec 2 s, its start, one
+    /// 2 Hz period) stays within it.
     pub timeout_ms: f64,
     /// SOCP_MAH_SRC: 0 consumed mAh from SOC (default), 1 socpilot's count.
     pub mah_src: u8,
@@ -326,7 +328,7 @@ impl Default for ScriptParams {
             sysid: 0,
             compid: 180,
             mav_id: 0,
-            timeout_ms: 3000.0,
+            timeout_ms: 5000.0,
             mah_src: 0,
             hover: 1,
         }

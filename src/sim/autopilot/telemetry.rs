@@ -122,6 +122,7 @@ impl AutopilotCore {
             .into_iter()
             .filter_map(|id| self.build(id, now))
             .collect();
+        out.extend(self.scripting_battery_texts());
         if self.config.hover_bridge && self.px4.is_none() {
             let boot_ms = self.time_boot_ms();
             out.extend(
@@ -149,12 +150,18 @@ impl AutopilotCore {
                 (e.remaining * 100.0).round() as i8,
             ),
             (true, None) => (u16::MAX, -1, -1),
+            (false, _) if self.scripting_battery() => self.scripting_sys_battery(),
             (false, _) => (
                 millivolts(pm_v),
                 centiamps(pm_a),
                 self.soc_pct().round() as i8,
             ),
         };
+        // ArduPilot clears the battery's health bit while it is unhealthy
+        // or has failsafed (BATT_MONITOR = 29 here).
+        let battery_ok = !self.scripting_battery()
+            || (self.ap_battery.monitor.healthy
+                && self.ap_battery.monitor.failsafe == super::batt_monitor::Failsafe::None);
         Some(match id {
             MSG_HEARTBEAT => MavMessage::HEARTBEAT(self.heartbeat()),
             MSG_SYS_STATUS => {
@@ -171,7 +178,11 @@ impl AutopilotCore {
                 MavMessage::SYS_STATUS(SYS_STATUS_DATA {
                     onboard_control_sensors_present: sensors,
                     onboard_control_sensors_enabled: sensors,
-                    onboard_control_sensors_health: sensors,
+                    onboard_control_sensors_health: if battery_ok {
+                        sensors
+                    } else {
+                        sensors - MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_BATTERY
+                    },
                     load: 250,
                     voltage_battery: sys_mv,
                     current_battery: sys_ca,
@@ -189,6 +200,9 @@ impl AutopilotCore {
             }
             MSG_BATTERY_STATUS if external => {
                 MavMessage::BATTERY_STATUS(self.px4_external_battery_status()?)
+            }
+            MSG_BATTERY_STATUS if self.scripting_battery() => {
+                MavMessage::BATTERY_STATUS(self.scripting_battery_status_msg())
             }
             MSG_BATTERY_STATUS => {
                 let mut voltages = [u16::MAX; 10];
@@ -272,7 +286,8 @@ impl AutopilotCore {
         let (custom_mode, autopilot) = match self.px4_mode() {
             Some(m) => (m, MavAutopilot::MAV_AUTOPILOT_PX4),
             None => (
-                self.mode.custom_mode(),
+                self.failsafe_mode()
+                    .unwrap_or_else(|| self.mode.custom_mode()),
                 MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
             ),
         };
@@ -328,6 +343,87 @@ impl AutopilotCore {
             interval_us: s.interval.map_or(-1, |i| (i * 1e6) as i32),
             message_id: id as u16,
         }))
+    }
+}
+
+impl AutopilotCore {
+    /// SYS_STATUS's battery fields from the scripting backend: mV, cA (−1
+    /// without a current), % (−1 not provided).
+    fn scripting_sys_battery(&self) -> (u16, i16, i8) {
+        let m = &self.ap_battery.monitor;
+        let ca = if m.has_current() {
+            centiamps(m.current_a)
+        } else {
+            -1
+        };
+        let pct = m
+            .remaining_pct(&self.params)
+            .map_or(-1, |p| p.min(100) as i8);
+        (millivolts(m.voltage), ca, pct)
+    }
+
+    /// Its BATTERY_STATUS with the scripting backend (GCS_MAVLINK's
+    /// send_battery_status): the cells, or the pack voltage split over
+    /// slots; current, mAh, Wh only with a current; charge state from
+    /// get_mavlink_charge_state.
+    fn scripting_battery_status_msg(&self) -> BATTERY_STATUS_DATA {
+        use super::batt_monitor::Failsafe;
+        let m = &self.ap_battery.monitor;
+        let mut voltages = [u16::MAX; 10];
+        let mut voltages_ext = [0u16; 4];
+        if m.cells_mv.is_empty() {
+            let mut rest = (m.voltage * 1000.0).round().max(0.0) as u32;
+            for slot in voltages.iter_mut() {
+                let part = rest.min(u32::from(u16::MAX - 1));
+                *slot = part as u16;
+                rest -= part;
+                if rest == 0 {
+                    break;
+                }
+            }
+        } else {
+            for (i, &c) in m.cells_mv.iter().enumerate().take(14) {
+                if i < 10 {
+                    voltages[i] = c;
+                } else {
+                    voltages_ext[i - 10] = c;
+                }
+            }
+        }
+        let (_, ca, pct) = self.scripting_sys_battery();
+        let has_current = m.has_current();
+        let charge_state = match m.failsafe {
+            Failsafe::None | Failsafe::Unhealthy if !m.healthy => {
+                MavBatteryChargeState::MAV_BATTERY_CHARGE_STATE_UNHEALTHY
+            }
+            Failsafe::None | Failsafe::Unhealthy => MavBatteryChargeState::MAV_BATTERY_CHARGE_STATE_OK,
+            Failsafe::Low => MavBatteryChargeState::MAV_BATTERY_CHARGE_STATE_LOW,
+            Failsafe::Critical => MavBatteryChargeState::MAV_BATTERY_CHARGE_STATE_CRITICAL,
+        };
+        BATTERY_STATUS_DATA {
+            current_consumed: if has_current && m.consumed_mah.is_finite() {
+                m.consumed_mah.round() as i32
+            } else {
+                -1
+            },
+            energy_consumed: if has_current {
+                (m.consumed_wh * 36.0).round() as i32
+            } else {
+                -1
+            },
+            temperature: i16::MAX,
+            voltages,
+            current_battery: ca,
+            id: 0,
+            battery_function: MavBatteryFunction::MAV_BATTERY_FUNCTION_ALL,
+            mavtype: MavBatteryType::MAV_BATTERY_TYPE_LIPO,
+            battery_remaining: pct,
+            time_remaining: 0,
+            charge_state,
+            voltages_ext,
+            mode: MavBatteryMode::MAV_BATTERY_MODE_UNKNOWN,
+            fault_bitmask: MavBatteryFault::empty(),
+        }
     }
 }
 
