@@ -25,8 +25,11 @@ Parameters (table key 87, prefix SOCP_):
   SOCP_COMPID   180    socpilot's battery component id
   SOCP_MAV_ID   0      BATTERY_STATUS.id to take (socpilot's
                        mavlink.battery_id); -1 takes any
-  SOCP_TIMEOUT  3000   ms without a message before the battery is marked
-                       unhealthy (socpilot sends at 2 Hz by default)
+  SOCP_TIMEOUT  5000   ms without a message before the battery is marked
+                       unhealthy (socpilot sends at 2 Hz by default); until
+                       then the last state is handed over again once a
+                       second, so a socpilot restart (systemd's RestartSec
+                       2 s, its start, one 2 Hz period) changes nothing
   SOCP_MAH_SRC  0      consumed mAh handed to ArduPilot: 0 = derived from
                        socpilot's SOC, BATTn_CAPACITY * (100 - SOC) / 100,
                        so ArduPilot's mAh failsafes act on SOC; 1 = socpilot's
@@ -64,6 +67,13 @@ Field mapping (MAVLink unknown markers become "not provided"):
                   (socpilot's sampler is stale) keeps the last voltage,
                   unhealthy. Before the first voltage nothing is handed over,
                   so ArduPilot keeps the instance unhealthy itself.
+
+Silence: within SOCP_TIMEOUT the last state again once a second (ArduPilot
+marks a scripting battery unhealthy 5 s after its last hand-over, and a
+battery unhealthy for 5 s trips its "missing" failsafe); past it, the last
+figures, unhealthy, current unknown (which turns ArduPilot's mAh failsafes
+off), once a second: ArduPilot 4.6 and later then says "Battery N is
+missing" after 5 s more, a failsafe without an action (docs/ardupilot.md).
 ]]
 
 local MSG_BATTERY_STATUS = 147
@@ -76,6 +86,7 @@ local HOVER_SCALE = { 0.8, 1.5 } -- of the vehicle's own value
 local REPORT_MS = 1000
 local PAYLOAD_LEN = 54 -- BATTERY_STATUS with its extensions
 local UPDATE_MS = 100
+local HOLD_MS = 1000 -- the last state again while socpilot is silent
 local QUEUE_DEPTH = 5
 local PARAM_TABLE_KEY = 87
 local PARAM_PREFIX = "SOCP_"
@@ -99,7 +110,7 @@ local PARAMS = {
   { "SYSID", 0 },
   { "COMPID", 180 },
   { "MAV_ID", 0 },
-  { "TIMEOUT", 3000 },
+  { "TIMEOUT", 5000 },
   { "MAH_SRC", 0 },
   { "HOVER", 1 },
 }
@@ -399,6 +410,7 @@ end
 
 local last_rx_ms = nil -- when the last accepted message arrived
 local last_state = nil -- what was last handed over
+local last_publish_ms = nil -- when it was
 local last_timeout_ms = nil -- when the timed-out state was last handed over
 local timed_out_reported = false
 local backend_warned = false
@@ -449,7 +461,8 @@ local function accept(msg)
   return f, h
 end
 
-local function publish(n, s)
+local function publish(n, s, now)
+  last_publish_ms = now
   if not hand_over(n, s) and not backend_warned then
     gcs:send_text(MAV_SEVERITY_WARNING, string.format(
       "socpilot: %sMONITOR is not 29 (scripting)", batt_prefix(n)))
@@ -498,26 +511,31 @@ local function update()
         gcs:send_text(MAV_SEVERITY_INFO, "socpilot: BATTERY_STATUS back")
         timed_out_reported = false
       end
-      publish(n, s)
+      publish(n, s, now)
     end
     return
   end
 
-  -- Nothing new: past the timeout, report unhealthy (once a second, so
-  -- the backend's own timeout never sees a gap).
-  if last_rx_ms and last_state and
-      ((now - last_rx_ms) & 0xFFFFFFFF) > get("TIMEOUT") then
+  -- Nothing new: within the timeout, the last state again once a second
+  -- (a socpilot restart stays healthy); past it, unhealthy, once a second,
+  -- so the backend's own timeout never sees a gap.
+  if not (last_rx_ms and last_state) then
+    return
+  end
+  if ((now - last_rx_ms) & 0xFFFFFFFF) > get("TIMEOUT") then
     if not timed_out_reported then
+      -- Within STATUSTEXT's 50 characters.
       gcs:send_text(MAV_SEVERITY_WARNING, string.format(
-        "socpilot: no BATTERY_STATUS for %.1f s, battery %d unhealthy",
-        get("TIMEOUT") / 1000, n))
+        "socpilot: battery %d unhealthy, silent %.1f s", n, get("TIMEOUT") / 1000))
       timed_out_reported = true
       last_timeout_ms = nil
     end
     if last_timeout_ms == nil or ((now - last_timeout_ms) & 0xFFFFFFFF) >= 1000 then
-      publish(n, timed_out(last_state))
+      publish(n, timed_out(last_state), now)
       last_timeout_ms = now
     end
+  elseif last_publish_ms == nil or ((now - last_publish_ms) & 0xFFFFFFFF) >= HOLD_MS then
+    publish(n, last_state, now)
   end
 end
 

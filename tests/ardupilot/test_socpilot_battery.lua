@@ -475,34 +475,70 @@ end)
 
 -- Timeout, instance, enable ---------------------------------------------
 
-test("no message for SOCP_TIMEOUT: unhealthy, once a second, then back", function()
+test("silent within SOCP_TIMEOUT: the last state again once a second, healthy", function()
   local _, ap, step = load()
   ap.push(struct(cases.flight))
   step()
   eq(#ap.calls, 1, "first hand-over")
-  for _ = 1, 30 do
-    step() -- up to 3.0 s after the message
+  for _ = 1, 50 do
+    step() -- up to 5.0 s after the message
   end
-  eq(#ap.calls, 1, "nothing new within the timeout")
-  step() -- 3.1 s
-  eq(#ap.calls, 2, "timed out")
-  local s = ap.calls[2]
+  eq(#ap.calls, 6, "again at 1, 2, 3, 4 and 5 s")
+  for i = 2, 6 do
+    for _, k in ipairs({ "healthy", "voltage", "current_amps", "consumed_mah",
+        "capacity_remaining_pct", "idx" }) do
+      eq(ap.calls[i][k], ap.calls[1][k], "the same state " .. i .. " " .. k)
+    end
+  end
+  eq(texts_with(ap, "unhealthy"), 0, "nothing said")
+end)
+
+test("a socpilot restart (2.5 s silent, then messages) stays healthy", function()
+  local _, ap, step = load()
+  ap.push(struct(cases.flight))
+  step()
+  for _ = 1, 25 do
+    step()
+  end
+  ap.push(struct(cases.flight))
+  step()
+  for _, c in ipairs(ap.calls) do
+    eq(c.healthy, true, "healthy throughout")
+    eq(c.current_amps == c.current_amps, true, "current known throughout")
+  end
+  eq(texts_with(ap, "unhealthy"), 0, "nothing said")
+end)
+
+test("no message for SOCP_TIMEOUT: unhealthy, once a second, then back", function()
+  local _, ap, step = load()
+  ap.push(struct(cases.flight))
+  step()
+  for _ = 1, 50 do
+    step() -- up to 5.0 s after the message, held
+  end
+  eq(#ap.calls, 6, "held")
+  step() -- 5.1 s
+  eq(#ap.calls, 7, "timed out")
+  local s = ap.calls[7]
   eq(s.healthy, false, "unhealthy")
   near(s.voltage, 15.25, 1e-9, "last voltage")
   is_nan(s.current_amps, "current unknown")
   eq(s.capacity_remaining_pct, 62, "SOC kept")
-  eq(texts_with(ap, "no BATTERY_STATUS"), 1, "warned once")
+  eq(texts_with(ap, "battery 1 unhealthy, silent 5.0 s"), 1, "warned once")
+  for _, t in ipairs(ap.texts) do
+    eq(#t.text <= 50, true, "fits a STATUSTEXT: " .. t.text)
+  end
   for _ = 1, 9 do
     step()
   end
-  eq(#ap.calls, 2, "not more than once a second")
+  eq(#ap.calls, 7, "not more than once a second")
   step()
-  eq(#ap.calls, 3, "again after a second")
-  eq(texts_with(ap, "no BATTERY_STATUS"), 1, "still warned once")
+  eq(#ap.calls, 8, "again after a second")
+  eq(texts_with(ap, "unhealthy, silent"), 1, "still warned once")
   ap.push(struct(cases.flight))
   step()
-  eq(#ap.calls, 4, "data again")
-  eq(ap.calls[4].healthy, true, "healthy again")
+  eq(#ap.calls, 9, "data again")
+  eq(ap.calls[9].healthy, true, "healthy again")
   eq(texts_with(ap, "BATTERY_STATUS back"), 1, "said so")
 end)
 
@@ -513,10 +549,11 @@ test("SOCP_TIMEOUT is honoured", function()
   for _ = 1, 10 do
     step()
   end
-  eq(#ap.calls, 1, "within 1 s")
+  eq(#ap.calls, 2, "held once within 1 s")
+  eq(ap.calls[2].healthy, true, "healthy while held")
   step()
-  eq(#ap.calls, 2, "after 1.1 s")
-  eq(ap.calls[2].healthy, false, "unhealthy")
+  eq(#ap.calls, 3, "after 1.1 s")
+  eq(ap.calls[3].healthy, false, "unhealthy")
 end)
 
 test("SOCP_BATT = 2: second instance, its capacity, warns if not scripting", function()
@@ -602,7 +639,7 @@ test("hover: socpilot silent for SOCP_TIMEOUT gives the own value back", functio
   ap.push(struct(cases.hover), 251)
   step()
   near(ap.params.MOT_THST_HOVER, 0.45, 1e-6, "applied")
-  for _ = 1, 29 do
+  for _ = 1, 49 do
     step()
   end
   near(ap.params.MOT_THST_HOVER, 0.45, 1e-6, "still applied within the timeout")
