@@ -63,10 +63,14 @@ Field mapping (MAVLink unknown markers become "not provided"):
   current_consumed / energy_consumed -> consumed_mah / consumed_wh
   temperature     cdegC -> temperature (INT16_MAX: NaN)
   healthy         true while messages arrive with a measured voltage and
-                  charge_state is not FAILED; a message without a voltage
-                  (socpilot's sampler is stale) keeps the last voltage,
-                  unhealthy. Before the first voltage nothing is handed over,
-                  so ArduPilot keeps the instance unhealthy itself.
+                  charge_state is not FAILED; a FAILED message without a
+                  voltage (socpilot's sampler is stale) keeps the last
+                  voltage, unhealthy. One without a voltage that is not
+                  FAILED (UNDEFINED: nothing measured since socpilot
+                  started, as after a restart) is not handed over, so the
+                  last state is held. Before the first voltage nothing is
+                  handed over, so ArduPilot keeps the instance unhealthy
+                  itself.
 
 Silence: within SOCP_TIMEOUT the last state again once a second (ArduPilot
 marks a scripting battery unhealthy 5 s after its last hand-over, and a
@@ -254,9 +258,13 @@ end
 
 --- The BattMonitorScript_State values for message `f`, as a plain table.
 --- ctx: last_voltage (V or nil), capacity_mah, mah_from_soc. Returns nil
---- when no voltage has been known yet.
+--- when no voltage has been known yet, and for a message that has none
+--- and is not FAILED (nothing measured since socpilot started: no fault).
 local function to_state(f, ctx)
   local volts, cells = voltages_of(f)
+  if volts == nil and f.charge_state ~= CHARGE_STATE_FAILED then
+    return nil
+  end
   local s = {}
   s.healthy = volts ~= nil and f.charge_state ~= CHARGE_STATE_FAILED
   s.voltage = volts or ctx.last_voltage
@@ -512,8 +520,8 @@ local function update()
         timed_out_reported = false
       end
       publish(n, s, now)
+      return
     end
-    return
   end
 
   -- Nothing new: within the timeout, the last state again once a second

@@ -304,6 +304,21 @@ test("nothing measured yet: nothing handed over", function()
   eq(#calls, 0, "no voltage ever known")
 end)
 
+test("nothing measured after a restart (UNDEFINED): not handed over, held", function()
+  local _, ap, step = load()
+  ap.push(struct(cases.flight))
+  step()
+  for _ = 1, 15 do
+    ap.push(struct(cases.no_sample))
+    step()
+  end
+  eq(#ap.calls, 2, "only the hold at 1 s")
+  eq(ap.calls[2].healthy, true, "held healthy")
+  near(ap.calls[2].voltage, 15.25, 1e-9, "the last voltage")
+  eq(texts_with(ap, "unhealthy"), 0, "nothing said")
+  no_errors(ap)
+end)
+
 test("stale after flight: last voltage, unhealthy, current unknown", function()
   local calls = feed({ "flight", "stale" })
   eq(#calls, 2, "two hand-overs")

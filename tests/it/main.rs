@@ -9,6 +9,7 @@
 
 mod support;
 
+mod ardupilot_battery;
 mod autopilot;
 mod bench_latency;
 mod calflight;

@@ -146,7 +146,10 @@ impl BattMonitor {
         if let Some((_, last)) = &self.internal {
             let dt = now - last;
             // update_consumed: only after a copy, and for gaps under 2 s.
-            if s.current_a.is_finite() && s.consumed_mah.is_nan() && self.copied.is_some() && dt < 2.0
+            if s.current_a.is_finite()
+                && s.consumed_mah.is_nan()
+                && self.copied.is_some()
+                && dt < 2.0
             {
                 let mah = s.current_a * dt * 1000.0 / 3600.0;
                 self.consumed_mah += mah;
@@ -206,12 +209,17 @@ impl BattMonitor {
             Some(_) => {}
         }
         if self.has_current() {
-            self.resistance.update(self.voltage, self.current_a, interval);
+            self.resistance
+                .update(self.voltage, self.current_a, interval);
         }
         if self.healthy {
             self.last_healthy = Some(now);
         }
-        if armed { self.check_failsafes(p, now) } else { None }
+        if armed {
+            self.check_failsafes(p, now)
+        } else {
+            None
+        }
     }
 
     /// check_failsafe_types: (low voltage, low mAh, critical voltage,
@@ -369,7 +377,10 @@ impl FailsafeMode {
 /// position: SmartRTL, AUTO's DO_LAND_START and Brake are unavailable and
 /// fall back as ArduCopter's set_mode_*_or_* do). The mode to fly (None:
 /// stay) and the texts said on the way; `terminate` disarms.
-pub(super) fn failsafe_action(action: u8, now: f64) -> (Option<FailsafeMode>, Vec<&'static str>, bool) {
+pub(super) fn failsafe_action(
+    action: u8,
+    now: f64,
+) -> (Option<FailsafeMode>, Vec<&'static str>, bool) {
     let land = Some(FailsafeMode::Land {
         descend_at: now + LAND_PAUSE_S,
     });
@@ -489,7 +500,10 @@ impl AutopilotCore {
         if self.ap_battery.monitor.read_due(now) {
             if self.script_runs() && self.params.socp.enable != 0 {
                 let mut texts = Vec::new();
-                let s = self.ap_battery.script.tick(&self.params.socp, now, &mut texts);
+                let s = self
+                    .ap_battery
+                    .script
+                    .tick(&self.params.socp, now, &mut texts);
                 self.script_texts(texts);
                 if let Some(s) = s {
                     self.ap_battery.monitor.handle_scripting(s, now);
@@ -509,7 +523,9 @@ impl AutopilotCore {
     /// check_failsafes' text, then Copter::handle_battery_failsafe.
     fn battery_failsafe(&mut self, now: f64, r: Raised) {
         let text = self.ap_battery.monitor.failsafe_text(r.kind);
-        self.ap_battery.texts.push((MavSeverity::MAV_SEVERITY_WARNING, text));
+        self.ap_battery
+            .texts
+            .push((MavSeverity::MAV_SEVERITY_WARNING, text));
         if !r.handle {
             return;
         }
@@ -677,7 +693,10 @@ mod tests {
             b.charge_state,
             MavBatteryChargeState::MAV_BATTERY_CHARGE_STATE_UNHEALTHY
         );
-        assert_eq!((b.voltages[0], b.battery_remaining, b.current_battery), (0, -1, -1));
+        assert_eq!(
+            (b.voltages[0], b.battery_remaining, b.current_battery),
+            (0, -1, -1)
+        );
         let sys = sent
             .iter()
             .rev()
@@ -718,10 +737,7 @@ mod tests {
         rig.send(SOCPILOT, MavMessage::BATTERY_STATUS(id1));
         rig.run(0.5);
         assert!(!rig.core.monitor_battery().unwrap().1, "not socpilot's");
-        for p in [
-            params(|p| p.scr_enable = 0),
-            params(|p| p.socp.enable = 0),
-        ] {
+        for p in [params(|p| p.scr_enable = 0), params(|p| p.socp.enable = 0)] {
             let mut rig = Rig::with(p);
             feed(&mut rig, 1.0, &healthy_pack());
             assert!(!rig.core.monitor_battery().unwrap().1, "no script");
@@ -813,7 +829,10 @@ mod tests {
         let sent = feed(&mut rig, 0.5, &status(&[14_900], 14, 2000));
         assert_eq!(
             texts(&sent),
-            vec!["Battery 1 is critical 14.90V used 4300 mAh", "Battery Failsafe"]
+            vec![
+                "Battery 1 is critical 14.90V used 4300 mAh",
+                "Battery Failsafe"
+            ]
         );
         assert_eq!(rig.core.failsafe_mode(), Some(MODE_LAND));
         // The other way round: a critical RTL after a low LAND is only said.
@@ -828,7 +847,10 @@ mod tests {
         );
         feed(&mut rig, 0.5, &status(&[15_000], 29, 2000));
         let sent = feed(&mut rig, 0.5, &status(&[14_900], 14, 2000));
-        assert_eq!(texts(&sent), vec!["Battery 1 is critical 14.90V used 4300 mAh"]);
+        assert_eq!(
+            texts(&sent),
+            vec!["Battery 1 is critical 14.90V used 4300 mAh"]
+        );
         assert_eq!(rig.core.failsafe_mode(), Some(MODE_LAND));
         // Critical is armed-only and never goes back: SOC up again says
         // nothing.
@@ -845,8 +867,16 @@ mod tests {
     #[test]
     fn failsafe_actions_fall_back_and_disarm_on_the_ground() {
         for (action, mode, said) in [
-            (ACTION_SMARTRTL, Some(MODE_RTL), "SmartRTL Unavailable, Trying RTL Mode"),
-            (ACTION_SMARTRTL_LAND, Some(MODE_LAND), "SmartRTL Unavailable, Using Land Mode"),
+            (
+                ACTION_SMARTRTL,
+                Some(MODE_RTL),
+                "SmartRTL Unavailable, Trying RTL Mode",
+            ),
+            (
+                ACTION_SMARTRTL_LAND,
+                Some(MODE_LAND),
+                "SmartRTL Unavailable, Using Land Mode",
+            ),
             (ACTION_AUTO_DO_LAND_START, Some(MODE_RTL), "Trying RTL Mode"),
             (ACTION_BRAKE_LAND, Some(MODE_LAND), "Trying Land Mode"),
         ] {
@@ -856,7 +886,11 @@ mod tests {
             });
             let mut rig = hovering(p, &healthy_pack());
             let sent = feed(&mut rig, 0.5, &status(&[15_000], 20, 2000));
-            assert!(texts(&sent).contains(&said.to_string()), "{action}: {:?}", texts(&sent));
+            assert!(
+                texts(&sent).contains(&said.to_string()),
+                "{action}: {:?}",
+                texts(&sent)
+            );
             assert_eq!(rig.core.failsafe_mode(), mode);
         }
         let p = params(|p| {
@@ -895,7 +929,17 @@ mod tests {
         let sent = rig.run(3.0);
         assert!(texts(&sent).is_empty(), "{:?}", texts(&sent));
         assert!(rig.core.monitor_battery().unwrap().1, "healthy throughout");
-        assert_eq!(last_battery(&sent).current_battery, 2000, "the last current");
+        assert_eq!(
+            last_battery(&sent).current_battery,
+            2000,
+            "the last current"
+        );
+        // Back with nothing measured yet (UNDEFINED, no voltage): held.
+        let mut starting = status(&[], 80, -1);
+        starting.charge_state = MavBatteryChargeState::MAV_BATTERY_CHARGE_STATE_UNDEFINED;
+        let sent = feed(&mut rig, 1.5, &starting);
+        assert!(rig.core.monitor_battery().unwrap().1, "held healthy");
+        assert_eq!(last_battery(&sent).current_battery, 2000);
         let sent = feed(&mut rig, 2.0, &healthy_pack());
         assert!(texts(&sent).is_empty());
         assert_eq!(rig.core.monitor_battery().unwrap().2, Failsafe::None);
@@ -925,12 +969,21 @@ mod tests {
         let sent = rig.run(4.7);
         assert!(texts(&sent).is_empty(), "{:?}", texts(&sent));
         let b = last_battery(&sent);
-        assert_eq!(b.charge_state, MavBatteryChargeState::MAV_BATTERY_CHARGE_STATE_UNHEALTHY);
-        assert_eq!((b.current_battery, b.current_consumed, b.battery_remaining), (-1, -1, 80));
+        assert_eq!(
+            b.charge_state,
+            MavBatteryChargeState::MAV_BATTERY_CHARGE_STATE_UNHEALTHY
+        );
+        assert_eq!(
+            (b.current_battery, b.current_consumed, b.battery_remaining),
+            (-1, -1, 80)
+        );
         let sent = rig.run(0.4);
         assert_eq!(
             texts(&sent),
-            vec!["Battery 1 is missing, last: 15.40V used 1000 mAh", "Battery Failsafe"]
+            vec![
+                "Battery 1 is missing, last: 15.40V used 1000 mAh",
+                "Battery Failsafe"
+            ]
         );
         assert_eq!(rig.core.monitor_battery().unwrap().2, Failsafe::Unhealthy);
         assert_eq!(rig.core.failsafe_mode(), None, "no action");
@@ -991,7 +1044,11 @@ mod tests {
         }
         let mut rig = Rig::with(params(|p| p.batt_arm_mah = 3500.0));
         feed(&mut rig, 1.0, &healthy_pack());
-        assert_eq!(arm(&mut rig), MavResult::MAV_RESULT_ACCEPTED, "4000 mAh left");
+        assert_eq!(
+            arm(&mut rig),
+            MavResult::MAV_RESULT_ACCEPTED,
+            "4000 mAh left"
+        );
     }
 
     /// No consumed mAh from the script (SOCP_MAH_SRC 1, socpilot's count
@@ -1004,7 +1061,11 @@ mod tests {
         feed(&mut rig, 11.0, &msg);
         let b = last_battery(&rig.run(0.5));
         // 36 A for 10.5 s between the first and last hand-over: 105 mAh.
-        assert!((b.current_consumed - 105).abs() <= 1, "{}", b.current_consumed);
+        assert!(
+            (b.current_consumed - 105).abs() <= 1,
+            "{}",
+            b.current_consumed
+        );
         assert_eq!(b.battery_remaining, 97, "from the mAh, truncated");
     }
 }

@@ -11,8 +11,11 @@
 //!   mAh from SOC with SOCP_MAH_SRC = 0 (BATT_CAPACITY × (100 − SOC) / 100)
 //!   or socpilot's count, Wh.
 //! - Healthy while the voltage is measured and the charge state is not
-//!   FAILED; a message without a voltage keeps the last one, unhealthy.
-//!   Before the first voltage nothing is handed over.
+//!   FAILED; a FAILED message without a voltage keeps the last one,
+//!   unhealthy; one without a voltage that is not FAILED (socpilot's
+//!   UNDEFINED: nothing measured since it started, as after a restart) is
+//!   not handed over, so the last state is held. Before the first voltage
+//!   nothing is handed over.
 //! - Silence shorter than SOCP_TIMEOUT: the last state is handed over again
 //!   once a second ([`HOLD_S`]), so ArduPilot's own 5 s scripting timeout
 //!   never marks a socpilot restart unhealthy. Past SOCP_TIMEOUT: the last
@@ -71,7 +74,10 @@ fn voltages_of(b: &BATTERY_STATUS_DATA) -> (Option<f64>, Vec<u16>) {
         return (Some(f64::from(mv) / 1000.0), Vec::new());
     }
     let mut cells: Vec<u16> = v.to_vec();
-    let mut last = v.iter().rposition(|&x| x != NO_CELL_MV).map_or(0, |i| i + 1);
+    let mut last = v
+        .iter()
+        .rposition(|&x| x != NO_CELL_MV)
+        .map_or(0, |i| i + 1);
     if last == 10 {
         for &x in &b.voltages_ext {
             cells.push(if x == 0 { NO_CELL_MV } else { x });
@@ -98,7 +104,8 @@ fn voltages_of(b: &BATTERY_STATUS_DATA) -> (Option<f64>, Vec<u16>) {
 }
 
 /// The state for message `b` (the script's `to_state`); None while no
-/// voltage has been known yet.
+/// voltage has been known yet, and for a message without one that is not
+/// FAILED.
 pub fn to_state(
     b: &BATTERY_STATUS_DATA,
     last_voltage: Option<f64>,
@@ -106,12 +113,13 @@ pub fn to_state(
     mah_from_soc: bool,
 ) -> Option<ScriptState> {
     let (volts, cells_mv) = voltages_of(b);
-    let healthy = volts.is_some()
-        && b.charge_state != MavBatteryChargeState::MAV_BATTERY_CHARGE_STATE_FAILED;
+    let failed = b.charge_state == MavBatteryChargeState::MAV_BATTERY_CHARGE_STATE_FAILED;
+    if volts.is_none() && !failed {
+        return None;
+    }
+    let healthy = volts.is_some() && !failed;
     let voltage = volts.or(last_voltage)?;
-    let remaining_pct = u8::try_from(b.battery_remaining)
-        .ok()
-        .filter(|&p| p <= 100);
+    let remaining_pct = u8::try_from(b.battery_remaining).ok().filter(|&p| p <= 100);
     let consumed_mah = match remaining_pct {
         Some(pct) if mah_from_soc && capacity_mah > 0.0 => {
             capacity_mah * (100.0 - f64::from(pct)) / 100.0
@@ -152,7 +160,9 @@ pub(super) struct ScriptBattery {
 
 impl ScriptBattery {
     /// socpilot's message `b` from `sysid`/`compid` at `now`: the state to
-    /// hand over (None before the first voltage), and the texts it sends.
+    /// hand over (None before the first voltage, or for one without a
+    /// voltage that is not FAILED: [`tick`](Self::tick) holds), and the
+    /// texts it sends.
     pub(super) fn on_message(
         &mut self,
         p: &ScriptParams,
@@ -275,14 +285,21 @@ pub(super) mod tests {
         // A split pack voltage adds up.
         let s = to_state(&status(&[65_534, 10_000], 50, 0), None, 5000.0, true).unwrap();
         assert!((s.voltage - 75.534).abs() < 1e-9);
-        // No voltage: nothing before the first, the last one after, unhealthy;
-        // FAILED is unhealthy too.
-        assert!(to_state(&status(&[], 50, 0), None, 5000.0, true).is_none());
-        let s = to_state(&status(&[], 50, 0), Some(15.0), 5000.0, true).unwrap();
+        // FAILED without a voltage: nothing before the first, the last one
+        // after, unhealthy; FAILED with one is unhealthy too.
+        let mut stale = status(&[], 50, 0);
+        stale.charge_state = MavBatteryChargeState::MAV_BATTERY_CHARGE_STATE_FAILED;
+        assert!(to_state(&stale, None, 5000.0, true).is_none());
+        let s = to_state(&stale, Some(15.0), 5000.0, true).unwrap();
         assert!(!s.healthy && s.voltage == 15.0);
         let mut failed = status(&[15_000], 50, 0);
         failed.charge_state = MavBatteryChargeState::MAV_BATTERY_CHARGE_STATE_FAILED;
         assert!(!to_state(&failed, None, 5000.0, true).unwrap().healthy);
+        // Not FAILED and no voltage (nothing measured since socpilot
+        // started): not handed over at all.
+        let mut fresh_start = status(&[], 50, 0);
+        fresh_start.charge_state = MavBatteryChargeState::MAV_BATTERY_CHARGE_STATE_UNDEFINED;
+        assert!(to_state(&fresh_start, Some(15.0), 5000.0, true).is_none());
     }
 
     #[test]
@@ -291,7 +308,14 @@ pub(super) mod tests {
         let mut b = ScriptBattery::default();
         let mut texts = Vec::new();
         assert!(b.tick(&p, 0.0, &mut texts).is_none(), "nothing yet");
-        let first = b.on_message(&p, 5000.0, &status(&[15_250], 62, 2050), (1, 180), 0.0, &mut texts);
+        let first = b.on_message(
+            &p,
+            5000.0,
+            &status(&[15_250], 62, 2050),
+            (1, 180),
+            0.0,
+            &mut texts,
+        );
         assert!(first.is_some());
         assert_eq!(texts, vec!["socpilot: battery 1 from 1/180".to_string()]);
         // Silent: the same state again once a second, healthy, until the
@@ -308,12 +332,25 @@ pub(super) mod tests {
         let s = b.tick(&p, 5.1, &mut texts).expect("timed out");
         assert!(!s.healthy && s.current_a.is_nan() && s.remaining_pct == Some(62));
         assert!(b.tick(&p, 5.2, &mut texts).is_none());
-        assert!(b.tick(&p, 6.1, &mut texts).is_some(), "again after a second");
+        assert!(
+            b.tick(&p, 6.1, &mut texts).is_some(),
+            "again after a second"
+        );
         assert_eq!(
-            texts.iter().filter(|t| t.contains("unhealthy, silent 5.0 s")).count(),
+            texts
+                .iter()
+                .filter(|t| t.contains("unhealthy, silent 5.0 s"))
+                .count(),
             1
         );
-        let back = b.on_message(&p, 5000.0, &status(&[15_200], 61, 2000), (1, 180), 7.0, &mut texts);
+        let back = b.on_message(
+            &p,
+            5000.0,
+            &status(&[15_200], 61, 2000),
+            (1, 180),
+            7.0,
+            &mut texts,
+        );
         assert!(back.unwrap().healthy);
         assert!(texts.last().unwrap().contains("BATTERY_STATUS back"));
     }

@@ -396,7 +396,9 @@ impl AutopilotCore {
             Failsafe::None | Failsafe::Unhealthy if !m.healthy => {
                 MavBatteryChargeState::MAV_BATTERY_CHARGE_STATE_UNHEALTHY
             }
-            Failsafe::None | Failsafe::Unhealthy => MavBatteryChargeState::MAV_BATTERY_CHARGE_STATE_OK,
+            Failsafe::None | Failsafe::Unhealthy => {
+                MavBatteryChargeState::MAV_BATTERY_CHARGE_STATE_OK
+            }
             Failsafe::Low => MavBatteryChargeState::MAV_BATTERY_CHARGE_STATE_LOW,
             Failsafe::Critical => MavBatteryChargeState::MAV_BATTERY_CHARGE_STATE_CRITICAL,
         };
