@@ -47,7 +47,9 @@
 //! controller objects), `motors` the motor output stage and hover
 //! learning, `battery` its power-module battery and the PX4-style scale,
 //! `power_module` the readings its telemetry carries (ArduPilot's monitor),
-//! `telemetry` the streams it sends, `px4` the PX4 flavour
+//! `telemetry` the streams it sends, `script_battery` the battery half of
+//! socpilot's script and `batt_monitor` ArduPilot's scripting battery
+//! monitor and battery failsafe on it (BATT_MONITOR = 29), `px4` the PX4 flavour
 //! ([`Firmware::Px4`]: PX4's modes, OFFBOARD entry and loss, external
 //! battery and battery failsafe over the same vehicle).
 
