@@ -369,7 +369,7 @@ fn a_killed_daemons_hover_value_is_given_back_by_the_script() {
     });
     assert!(back, "the own value back after the script's timeout");
     let back_after = killed_at.elapsed();
-    // Not before the script's 3 s timeout (less the last value's age).
+    // Not before the script's SOCP_TIMEOUT (5 s, less the last value's age).
     assert!(back_after > Duration::from_secs(1), "{back_after:?}");
     assert_eq!(param_saves(&rig), 0);
 }
