@@ -148,15 +148,23 @@ impl Download {
         self.count.is_some() && self.seen.iter().all(|&s| s)
     }
 
-    fn note(&mut self, id: Option<ParamId>, v: &mavlink::dialects::common::PARAM_VALUE_DATA) {
+    /// One PARAM_VALUE, its value decoded as the autopilot encodes it
+    /// (PX4 copies an integer's bytes into the float).
+    fn note(
+        &mut self,
+        id: Option<ParamId>,
+        v: &mavlink::dialects::common::PARAM_VALUE_DATA,
+        encoding: messages::ParamEncoding,
+    ) {
         self.last_at = Some(Instant::now());
+        let value = messages::param_value_decoded(v.param_value, v.param_type, encoding);
         if let Some(id) = id
-            && v.param_value.is_finite()
+            && value.is_finite()
         {
             self.params.insert(
                 id,
                 ParamValue {
-                    value: f64::from(v.param_value),
+                    value,
                     param_type: v.param_type,
                 },
             );
@@ -294,7 +302,12 @@ impl<'a> Session<'a> {
             self.note_signing(&r);
             tracker.update(self.now(), &r.header, &r.msg);
             if let Some((id, v)) = messages::param_value(&r.msg) {
-                dl.note(id, v);
+                let encoding = if tracker.flavour() == Some(Flavour::Px4) {
+                    messages::ParamEncoding::Bytewise
+                } else {
+                    messages::ParamEncoding::CCast
+                };
+                dl.note(id, v, encoding);
             }
         }
         if !dl.complete() {
