@@ -4,7 +4,7 @@
 //! fixes in the autopilot's own format. Exit 0 when no finding is an error,
 //! [`super::exit::NOT_READY`] otherwise.
 
-use std::io::{self, IsTerminal, Write};
+use std::io::{self, Write};
 use std::path::PathBuf;
 use std::time::Duration;
 
@@ -89,13 +89,7 @@ pub(super) fn run(args: &PreflightArgs) -> Result<(), PreflightCmdError> {
         .enable_all()
         .build()
         .map_err(PreflightCmdError::Start)?;
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn"));
-    let subscriber = tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_writer(io::stderr)
-        .with_ansi(io::stderr().is_terminal())
-        .finish();
+    let subscriber = crate::monitor::command::stderr_subscriber();
     let facts = tracing::subscriber::with_default(subscriber, || {
         runtime.block_on(gather(&settings, &args.endpoint, timeouts))
     })?;

@@ -273,13 +273,7 @@ pub fn run(args: &MonitorArgs) -> Result<(), MonitorError> {
         .enable_all()
         .build()
         .map_err(MonitorError::Start)?;
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn"));
-    let subscriber = tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_writer(io::stderr)
-        .with_ansi(io::stderr().is_terminal())
-        .finish();
+    let subscriber = stderr_subscriber();
     // A current-thread runtime runs every task on this thread, so the
     // scoped subscriber covers the link's tasks too.
     let result = tracing::subscriber::with_default(subscriber, || {
@@ -421,4 +415,17 @@ async fn watch_link(
         table.len()
     );
     Ok(())
+}
+
+/// Logging for the client commands that talk to a vehicle once (monitor,
+/// preflight): warnings and worse on stderr, `RUST_LOG` to see more, so
+/// stdout carries only the command's own output.
+pub fn stderr_subscriber() -> impl tracing::Subscriber + Send + Sync + 'static {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn"));
+    tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(io::stderr)
+        .with_ansi(io::stderr().is_terminal())
+        .finish()
 }
