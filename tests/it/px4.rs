@@ -649,3 +649,61 @@ fn without_rc_a_refused_fallback_becomes_auto_loiter() {
     );
     daemon.stop(&rig.runtime);
 }
+
+/// socpilot killed in the air and restarted by systemd (RestartSec 2 s)
+/// with its state file: PX4 hears its battery again within its 5 s, so the
+/// battery never goes unhealthy and nothing trips. Then socpilot gone for
+/// good: after 5 s PX4's "Battery unhealthy", a warning only: the vehicle
+/// flies on in its mode (docs/px4.md, case by case).
+#[test]
+fn a_px4_rides_out_a_socpilot_restart_and_only_warns_when_it_is_gone() {
+    let rig = Rig::new(|_| {});
+    let dir = tempfile::tempdir().unwrap();
+    let state = dir.path().join("state.json");
+    let with_state = |s: &mut socpilot::config::Settings| {
+        s.config.persistence.state_file = Some(state.clone());
+        s.config.persistence.save_interval_s = 0.5;
+    };
+    let daemon = rig.daemon(ThrustMode::Off, with_state);
+    rig.wait_for_external_battery();
+    rig.take_off();
+    let deadline = Instant::now() + DEADLINE;
+    while !state.exists() {
+        assert!(Instant::now() < deadline, "no state file saved");
+        rig.fly(0.1);
+    }
+    daemon.kill(&rig.runtime);
+    let t0 = rig.status().now.0;
+    rig.fly(2.0);
+    let daemon = rig.daemon(ThrustMode::Off, with_state);
+    // socpilot's next reading, a resumed SOC (no rest needed).
+    let deadline = Instant::now() + DEADLINE;
+    while rig.on_core(move |c, _| c.external_battery().is_none_or(|e| e.at < t0 + 2.0)) {
+        assert!(
+            Instant::now() < deadline,
+            "socpilot's battery did not come back"
+        );
+        assert!(
+            !rig.on_core(|c, _| c.battery_unhealthy()),
+            "unhealthy in the restart"
+        );
+        rig.fly(0.05);
+    }
+    let back = rig.on_core(|c, _| c.external_battery().cloned()).unwrap();
+    assert!(back.at - t0 < 5.0, "back after {} s", back.at - t0);
+    assert!(back.remaining > 0.5, "{back:?}");
+    for _ in 0..30 {
+        assert!(!rig.on_core(|c, _| c.battery_unhealthy()));
+        rig.fly(0.1);
+    }
+    let s = rig.status();
+    assert!(s.armed && s.px4_mode == Some(PX4_AUTO_LOITER_CUSTOM_MODE));
+    // Gone for good.
+    daemon.stop(&rig.runtime);
+    rig.fly(6.0);
+    assert!(rig.on_core(|c, _| c.battery_unhealthy()));
+    let s = rig.fly(3.0);
+    assert!(s.armed, "a warning, no action");
+    assert_eq!(s.px4_mode, Some(PX4_AUTO_LOITER_CUSTOM_MODE));
+    assert!((s.altitude_m - 2.5).abs() < 0.3, "{} m", s.altitude_m);
+}

@@ -413,6 +413,11 @@ impl AutopilotCore {
         }
     }
 
+    /// PX4's `battery_unhealthy` now (an external battery silent for 5 s).
+    pub fn battery_unhealthy(&self) -> bool {
+        self.px4.is_some() && self.px4_battery_unhealthy(self.now)
+    }
+
     /// Whether it has powered itself off (a disarmed battery emergency).
     pub fn powered_off(&self) -> bool {
         self.px4.as_ref().is_some_and(|p| p.powered_off)
