@@ -1,7 +1,7 @@
 //! One measurement of the pack, as the hardware front-end (or the simulator)
 //! hands it to the pipeline.
 
-use crate::units::{Amps, Seconds, Volts};
+use crate::units::{Amps, Celsius, Seconds, Volts};
 
 /// Why a sample cannot be trusted. The estimator skips such samples; the
 /// daemon reports the reason.
@@ -60,6 +60,10 @@ pub struct Sample {
     pub amps: Amps,
     pub raw: Option<RawCounts>,
     pub validity: Result<(), InvalidReason>,
+    /// The pack's temperature with this sample, when something measures
+    /// it (a thermistor, the autopilot's battery) or the configuration
+    /// fixes it; `None` when unknown.
+    pub temperature: Option<Celsius>,
 }
 
 impl Sample {
@@ -71,6 +75,15 @@ impl Sample {
             amps,
             raw: None,
             validity: Ok(()),
+            temperature: None,
+        }
+    }
+
+    /// The same sample with the pack's temperature.
+    pub fn with_temperature(self, temperature: Option<Celsius>) -> Self {
+        Self {
+            temperature,
+            ..self
         }
     }
 

@@ -39,6 +39,11 @@ unit!(
     "A"
 );
 unit!(
+    /// Temperature in degrees Celsius (the pack's, where measured).
+    Celsius,
+    "°C"
+);
+unit!(
     /// A point on a monotonic clock, in seconds since an arbitrary origin.
     /// Never wall-clock time: NTP steps must not reach the estimator.
     Seconds,

@@ -295,6 +295,7 @@ impl FrontEnd {
             volts,
             amps,
             raw: Some(raw),
+            temperature: None,
             validity,
         }
     }
@@ -307,6 +308,7 @@ impl FrontEnd {
             amps: Amps(f64::NAN),
             raw: None,
             validity: Err(reason),
+            temperature: None,
         }
     }
 }

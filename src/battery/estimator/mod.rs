@@ -1104,6 +1104,7 @@ mod tests {
                     amps: Amps(i),
                     raw: None,
                     validity,
+                    temperature: None,
                 };
                 let before = est.estimate().soc;
                 let e = *est.update(&s);
