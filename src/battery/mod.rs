@@ -7,3 +7,4 @@ pub mod new_profile;
 pub mod profile;
 pub mod table;
 pub mod thrust_curve;
+pub mod usable;
