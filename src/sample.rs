@@ -50,6 +50,8 @@ impl std::fmt::Display for InvalidReason {
 pub struct RawCounts {
     pub voltage: u16,
     pub current: u16,
+    /// The thermistor's code (`[adc.temperature]`), when one is read.
+    pub temperature: Option<u16>,
 }
 
 /// A pack measurement at one instant of the monotonic clock.

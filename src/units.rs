@@ -54,3 +54,8 @@ unit!(
     Percent,
     "%"
 );
+unit!(
+    /// Electrical resistance in ohms (a thermistor's, a divider's).
+    Ohms,
+    "Ω"
+);

@@ -1,6 +1,7 @@
 //! `socpilot probe`: hardware bring-up. Reads the AD7997 (or a simulated
 //! one) at an interval and prints the raw codes, pin voltages, pack volts
-//! and amps of its channels.
+//! and amps of its channels, and the pack thermistor's code, resistance and
+//! temperature when `[adc.temperature]` configures one.
 
 use std::io::Write;
 use std::path::Path;
@@ -9,11 +10,11 @@ use std::sync::Arc;
 use super::config::InvalidConfig;
 use crate::battery::model::Mismatch;
 use crate::config::Settings;
-use crate::hw::ad7997::{Ad7997, ChannelSet, Configuration, CycleTimer, PinMode};
+use crate::hw::ad7997::{Ad7997, Configuration, CycleTimer, PinMode};
 use crate::hw::clock::{Clock, MonotonicClock};
 use crate::hw::frontend::FrontEnd;
 use crate::hw::linux::{LinuxI2c, OpenError};
-use crate::hw::sampler::{ReadFailure, read_conversions};
+use crate::hw::sampler::{Inputs, ReadFailure, read_conversions};
 use crate::sample::RawCounts;
 use crate::sim::ad7997::{SimAd7997, SimPack, sensor_chain};
 use crate::sim::sensors::SensorModel;
@@ -31,7 +32,7 @@ pub enum ProbeError {
     #[error(transparent)]
     Open(OpenError),
     /// Unreachable after validation; refused rather than panic.
-    #[error("adc.voltage_channel / adc.current_channel must be 1 to 8")]
+    #[error("adc.voltage_channel / adc.current_channel / adc.temperature.channel must be 1 to 8")]
     Channels,
     /// The chip does not take its configuration (exit 69); `missing`: no
     /// device answers at that address at all.
@@ -114,24 +115,32 @@ impl ProbePlan<'_> {
         I2C::Error: std::fmt::Debug,
     {
         let cfg = &self.settings.config.adc;
-        let (Ok(vch), Ok(ich)) = (cfg.voltage_input(), cfg.current_input()) else {
+        let Ok(inputs) = Inputs::of(cfg) else {
             // Unreachable after validation; refuse rather than panic.
             return Err(ProbeError::Channels);
         };
+        let (vch, ich) = (inputs.voltage, inputs.current);
         let where_ = match kind {
             "simulated" => format!("{:#04x} on a simulated bus", cfg.address),
             _ => format!("{:#04x} on {}", cfg.address, cfg.bus.display()),
         };
         let fe = FrontEnd::new(cfg, self.settings.profile.cells());
         let sequence = Configuration {
-            channels: ChannelSet::empty().with(vch).with(ich),
+            channels: inputs.channels(),
             i2c_filter: cfg.i2c_filter,
             pin: PinMode::Unused,
             pin_active_high: false,
         };
         let mut out = std::io::stdout().lock();
+        let thermistor = match (inputs.temperature, &cfg.temperature) {
+            (Some(tch), Some(t)) => format!(
+                ", {tch} pack thermistor ({:?} position, fixed {} ohm, {} to {} C)",
+                t.position, t.fixed_ohm, t.min_c, t.max_c
+            ),
+            _ => String::new(),
+        };
         let header = format!(
-            "AD7997 at {where_}: {vch} pack voltage (divider {}), {ich} current ({} mV/A, zero {} x supply), REFIN {} V, {} conversions per reading",
+            "AD7997 at {where_}: {vch} pack voltage (divider {}), {ich} current ({} mV/A, zero {} x supply){thermistor}, REFIN {} V, {} conversions per reading",
             cfg.voltage.divider_ratio,
             cfg.current.sensitivity_mv_per_a,
             cfg.current.zero_fraction,
@@ -169,7 +178,7 @@ impl ProbePlan<'_> {
                     configured = true;
                 }
                 let mut codes = Vec::with_capacity(cfg.oversample as usize);
-                read_conversions(&mut adc, vch, ich, cfg.oversample as usize, &mut codes)
+                read_conversions(&mut adc, inputs, cfg.oversample as usize, &mut codes)
                     .map_err(|e| e.to_string())?;
                 Ok(codes)
             };
@@ -186,8 +195,22 @@ impl ProbePlan<'_> {
                         Ok(()) => "ok".to_string(),
                         Err(reason) => format!("INVALID: {reason}"),
                     };
+                    let temperature = match (inputs.temperature, fe.thermistor()) {
+                        (Some(tch), Some(th)) => {
+                            let ct = mean(|c| c.temperature.unwrap_or(0));
+                            let reading = match th.read(ct) {
+                                Ok(r) => format!("{:.1} C", r.celsius.0),
+                                Err(fault) => format!("FAULT: {fault}"),
+                            };
+                            format!(
+                                "  {tch} code {ct:6.1} -> {:.0} ohm -> {reading}",
+                                th.resistance(ct).0
+                            )
+                        }
+                        _ => String::new(),
+                    };
                     format!(
-                        "t={:8.3} s  {vch} code {cv:6.1} pin {:.4} V -> {:7.3} V pack  {ich} code {ci:6.1} pin {:.4} V -> {:8.3} A  {status}",
+                        "t={:8.3} s  {vch} code {cv:6.1} pin {:.4} V -> {:7.3} V pack  {ich} code {ci:6.1} pin {:.4} V -> {:8.3} A{temperature}  {status}",
                         s.t.0,
                         fe.pin_volts(cv),
                         s.volts.0,

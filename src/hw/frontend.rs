@@ -12,6 +12,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::hw::AdcConfig;
 use crate::hw::ad7997::MAX_CODE;
+use crate::hw::thermistor::{TemperatureFault, Thermistor, ThermistorReading};
 use crate::sample::{InvalidReason, RawCounts, Sample};
 use crate::units::{Amps, Seconds, Volts};
 use crate::validate::{FieldError, check_positive, check_range};
@@ -162,6 +163,7 @@ pub struct FrontEnd {
     voltage: VoltageChannelConfig,
     current: CurrentChannelConfig,
     plausibility: PlausibilityConfig,
+    thermistor: Option<Thermistor>,
     cells: u32,
 }
 
@@ -174,6 +176,12 @@ impl FrontEnd {
             voltage: adc.voltage.clone(),
             current: adc.current.clone(),
             plausibility: adc.plausibility.clone(),
+            // A configuration that does not validate has been refused
+            // before a front-end is built.
+            thermistor: adc
+                .temperature
+                .as_ref()
+                .and_then(|t| Thermistor::new(t).ok()),
             cells: cells.max(1),
         }
     }
@@ -252,11 +260,29 @@ impl FrontEnd {
         Amps(top.max(bottom))
     }
 
+    /// The pack thermistor, when `[adc.temperature]` configures one.
+    pub fn thermistor(&self) -> Option<&Thermistor> {
+        self.thermistor.as_ref()
+    }
+
+    /// The thermistor's reading for a tick's mean code; `None` without a
+    /// thermistor.
+    pub fn temperature(
+        &self,
+        mean_code: f64,
+    ) -> Option<Result<ThermistorReading, TemperatureFault>> {
+        self.thermistor.as_ref().map(|t| t.read(mean_code))
+    }
+
     /// One sample from `conversions` (voltage and current code pairs) taken
     /// at `t`: averaged, converted and checked. A conversion at full scale
     /// (1023, or above, which no AD7997 returns) is over range, the voltage
     /// channel's first; a code of zero is stuck (an open input); no
     /// conversions at all is a bad response.
+    ///
+    /// With a thermistor, its mean code gives the temperature; a faulty
+    /// thermistor ([`TemperatureFault`]) leaves it `None` and the rest of
+    /// the sample as it is: the SOC goes on without a temperature.
     pub fn sample(&self, t: Seconds, conversions: &[RawCounts]) -> Sample {
         if conversions.is_empty() {
             return Self::failed(t, InvalidReason::BadResponse);
@@ -267,9 +293,19 @@ impl FrontEnd {
         let (code_v, code_i) = (mean(|c| c.voltage), mean(|c| c.current));
         let volts = self.pack_volts(code_v);
         let amps = self.amps(code_i);
+        let (sum_t, n_t) = conversions
+            .iter()
+            .filter_map(|c| c.temperature)
+            .fold((0.0, 0u32), |(s, n), c| (s + f64::from(c), n + 1));
+        let code_t = (self.thermistor.is_some() && n_t > 0).then(|| sum_t / f64::from(n_t));
+        let temperature = code_t
+            .and_then(|c| self.temperature(c))
+            .and_then(|r| r.ok())
+            .map(|r| r.celsius);
         let raw = RawCounts {
             voltage: code_v.round() as u16,
             current: code_i.round() as u16,
+            temperature: code_t.map(|c| c.round() as u16),
         };
         let any = |f: fn(&RawCounts) -> bool| conversions.iter().any(f);
         let validity = if any(|c| c.voltage >= MAX_CODE) {
@@ -295,7 +331,7 @@ impl FrontEnd {
             volts,
             amps,
             raw: Some(raw),
-            temperature: None,
+            temperature,
             validity,
         }
     }
@@ -432,7 +468,11 @@ mod tests {
     }
 
     fn counts(voltage: u16, current: u16) -> RawCounts {
-        RawCounts { voltage, current }
+        RawCounts {
+            voltage,
+            current,
+            temperature: None,
+        }
     }
 
     #[test]

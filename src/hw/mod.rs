@@ -11,6 +11,7 @@ pub mod clock;
 pub mod frontend;
 pub mod linux;
 pub mod sampler;
+pub mod thermistor;
 
 use std::path::PathBuf;
 
@@ -18,6 +19,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::hw::ad7997::Channel;
 use crate::hw::frontend::{CurrentChannelConfig, PlausibilityConfig, VoltageChannelConfig};
+use crate::hw::thermistor::TemperatureChannelConfig;
 use crate::validate::{FieldError, check_range};
 
 /// The `[adc]` section: where the AD7997 is and how the pack is wired to it.
@@ -46,6 +48,9 @@ pub struct AdcConfig {
     pub current: CurrentChannelConfig,
     /// What a sane reading looks like.
     pub plausibility: PlausibilityConfig,
+    /// The pack thermistor on a spare input; absent: none.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub temperature: Option<TemperatureChannelConfig>,
 }
 
 impl Default for AdcConfig {
@@ -61,6 +66,7 @@ impl Default for AdcConfig {
             voltage: VoltageChannelConfig::default(),
             current: CurrentChannelConfig::default(),
             plausibility: PlausibilityConfig::default(),
+            temperature: None,
         }
     }
 }
@@ -106,6 +112,21 @@ impl AdcConfig {
         self.plausibility
             .validate()
             .map_err(|e| e.within("plausibility"))?;
+        if let Some(t) = &self.temperature {
+            t.validate().map_err(|e| e.within("temperature"))?;
+            let ch = t.channel;
+            for (key, other) in [
+                ("voltage_channel", self.voltage_channel),
+                ("current_channel", self.current_channel),
+            ] {
+                if ch == other {
+                    return Err(FieldError::new(
+                        "temperature.channel",
+                        format!("must differ from {key} (both {ch})"),
+                    ));
+                }
+            }
+        }
         Ok(())
     }
 
@@ -122,6 +143,14 @@ impl AdcConfig {
     pub fn current_input(&self) -> Result<Channel, String> {
         Self::input(self.current_channel)
     }
+
+    /// The thermistor's input, when there is one.
+    pub fn temperature_input(&self) -> Result<Option<Channel>, String> {
+        self.temperature
+            .as_ref()
+            .map(|t| Self::input(t.channel))
+            .transpose()
+    }
 }
 
 #[cfg(test)]
@@ -131,12 +160,17 @@ mod tests {
     #[test]
     fn defaults_are_valid() {
         AdcConfig::default().validate().unwrap();
+        let with_thermistor = AdcConfig {
+            temperature: Some(TemperatureChannelConfig::beta_10k(3)),
+            ..AdcConfig::default()
+        };
+        with_thermistor.validate().unwrap();
     }
 
     #[test]
     fn bad_values_name_their_key() {
         type Edit = fn(&mut AdcConfig);
-        let cases: [(Edit, &str); 8] = [
+        let cases: [(Edit, &str); 11] = [
             (|c| c.address = 0x48, "address"),
             (|c| c.bus = PathBuf::new(), "bus"),
             (|c| c.reference_v = 0.5, "reference_v"),
@@ -147,6 +181,22 @@ mod tests {
             (
                 |c| c.plausibility.cell_v_min = 4.5,
                 "plausibility.cell_v_min",
+            ),
+            (
+                |c| c.temperature = Some(TemperatureChannelConfig::beta_10k(1)),
+                "temperature.channel",
+            ),
+            (
+                |c| c.temperature = Some(TemperatureChannelConfig::beta_10k(2)),
+                "temperature.channel",
+            ),
+            (
+                |c| {
+                    let mut t = TemperatureChannelConfig::beta_10k(3);
+                    t.r25_ohm = None;
+                    c.temperature = Some(t);
+                },
+                "temperature.r25_ohm",
             ),
         ];
         for (edit, key) in cases {

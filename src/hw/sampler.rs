@@ -15,7 +15,8 @@
 //! 2. If the chip is not known to be configured (start-up, or any failure
 //!    since: it may have lost power), turn its cycle timer off and write
 //!    and verify the configuration register.
-//! 3. Read `oversample` sequence conversions. A failed transfer, a wrong
+//! 3. Read `oversample` sequence conversions (voltage, current and, with
+//!    `[adc.temperature]`, the thermistor: see [`Inputs`]). A failed transfer, a wrong
 //!    channel id or a corrupted word is retried up to `retries` times after
 //!    `retry_backoff_us`, doubling each time; validation keeps the whole
 //!    backoff inside one period.
@@ -242,8 +243,7 @@ pub struct Sampler<I2C, C> {
     adc: Ad7997<I2C>,
     frontend: FrontEnd,
     sequence: Configuration,
-    voltage: Channel,
-    current: Channel,
+    inputs: Inputs,
     oversample: usize,
     cfg: SamplingConfig,
     period: f64,
@@ -272,25 +272,19 @@ impl<I2C: I2c, C: Clock> Sampler<I2C, C> {
     ) -> Result<Self, FieldError> {
         adc.validate().map_err(|e| e.within("adc"))?;
         sampling.validate().map_err(|e| e.within("sampling"))?;
-        let voltage = adc
-            .voltage_input()
-            .map_err(|m| FieldError::new("adc.voltage_channel", m))?;
-        let current = adc
-            .current_input()
-            .map_err(|m| FieldError::new("adc.current_channel", m))?;
+        let inputs = Inputs::of(adc)?;
         let now = clock.now();
         let oversample = adc.oversample.max(1) as usize;
         Ok(Self {
             adc: Ad7997::new(i2c, adc.address),
             frontend: FrontEnd::new(adc, cells),
             sequence: Configuration {
-                channels: ChannelSet::empty().with(voltage).with(current),
+                channels: inputs.channels(),
                 i2c_filter: adc.i2c_filter,
                 pin: PinMode::Unused,
                 pin_active_high: false,
             },
-            voltage,
-            current,
+            inputs,
             oversample,
             period: sampling.period_s(),
             reconnect_delay: sampling.reconnect_min_ms as f64 / 1000.0,
@@ -460,8 +454,7 @@ impl<I2C: I2c, C: Clock> Sampler<I2C, C> {
         }
         read_conversions(
             &mut self.adc,
-            self.voltage,
-            self.current,
+            self.inputs,
             self.oversample,
             &mut self.conversions,
         )
@@ -469,12 +462,54 @@ impl<I2C: I2c, C: Clock> Sampler<I2C, C> {
     }
 }
 
-/// Reads `n` sequence conversions into `out` as (voltage, current) code
-/// pairs: the configured sequence must contain both channels.
+/// The inputs one sample reads, all converted in one sequence.
+///
+/// The thermistor is read with every conversion of every tick, though a
+/// pack's temperature needs about 1 Hz: it costs two bytes per conversion
+/// (0.18 ms a tick at 400 kHz and the default oversampling, well inside
+/// even a 512 Hz period), keeps every tick's transfer the same length, and
+/// needs neither a second configuration to switch to every Nth tick nor a
+/// held temperature that goes stale between reads; the oversampling
+/// averages its noise as it does the other inputs'.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Inputs {
+    pub voltage: Channel,
+    pub current: Channel,
+    /// The thermistor's (`[adc.temperature]`), when there is one.
+    pub temperature: Option<Channel>,
+}
+
+impl Inputs {
+    /// The inputs `adc` names; the error names the key under `adc`.
+    pub fn of(adc: &AdcConfig) -> Result<Self, FieldError> {
+        Ok(Self {
+            voltage: adc
+                .voltage_input()
+                .map_err(|m| FieldError::new("adc.voltage_channel", m))?,
+            current: adc
+                .current_input()
+                .map_err(|m| FieldError::new("adc.current_channel", m))?,
+            temperature: adc
+                .temperature_input()
+                .map_err(|m| FieldError::new("adc.temperature.channel", m))?,
+        })
+    }
+
+    /// The sequence that converts them.
+    pub fn channels(&self) -> ChannelSet {
+        let set = ChannelSet::empty().with(self.voltage).with(self.current);
+        match self.temperature {
+            Some(t) => set.with(t),
+            None => set,
+        }
+    }
+}
+
+/// Reads `n` sequence conversions of `inputs` into `out`: the configured
+/// sequence must contain them all.
 pub fn read_conversions<I2C: I2c>(
     adc: &mut Ad7997<I2C>,
-    voltage: Channel,
-    current: Channel,
+    inputs: Inputs,
     n: usize,
     out: &mut Vec<RawCounts>,
 ) -> Result<(), Error<I2C::Error>> {
@@ -488,8 +523,16 @@ pub fn read_conversions<I2C: I2c>(
                 .find(|r| r.channel == ch)
                 .map(|r| r.code)
         };
-        match (code(voltage), code(current)) {
-            (Some(voltage), Some(current)) => out.push(RawCounts { voltage, current }),
+        let temperature = match inputs.temperature {
+            Some(ch) => Some(code(ch).ok_or(Error::NotConfigured)?),
+            None => None,
+        };
+        match (code(inputs.voltage), code(inputs.current)) {
+            (Some(voltage), Some(current)) => out.push(RawCounts {
+                voltage,
+                current,
+                temperature,
+            }),
             _ => return Err(Error::NotConfigured),
         }
     }

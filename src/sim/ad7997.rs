@@ -4,7 +4,11 @@
 //!
 //! The analog side is a [`SimPack`] (the Chen–Rincón-Mora model under a
 //! load) seen through a [`SensorModel`] (divider, hall sensor, their gain,
-//! offset and noise errors, 10-bit quantisation). Time comes from the
+//! offset and noise errors, 10-bit quantisation). With `[adc.temperature]`
+//! the chip also answers the thermistor's input: the configured NTC and
+//! divider at the pack's temperature ([`SimPack::at_temperature`],
+//! [`SimControl::set_temperature`]; no thermal model, no noise), so the
+//! temperature path runs end to end. Time comes from the
 //! [`Clock`] the sampler also uses, so in virtual time the pack discharges
 //! exactly as fast as the sampler samples.
 //!
@@ -37,8 +41,9 @@ use crate::battery::profile::Profile;
 use crate::hw::AdcConfig;
 use crate::hw::ad7997::Channel;
 use crate::hw::clock::Clock;
+use crate::hw::thermistor::Thermistor;
 use crate::sim::sensors::SensorModel;
-use crate::units::{Amps, Seconds, Volts};
+use crate::units::{Amps, Celsius, Seconds, Volts};
 
 /// The load on a simulated pack: amps (positive discharging) at a time.
 pub type Load = Box<dyn FnMut(f64) -> f64 + Send>;
@@ -47,6 +52,9 @@ pub type Load = Box<dyn FnMut(f64) -> f64 + Send>;
 /// depend on SOC, so a long gap is integrated in pieces.
 const MAX_PACK_STEP_S: f64 = 0.5;
 
+/// A simulated pack's temperature unless set otherwise: a room.
+pub const ROOM_TEMPERATURE: Celsius = Celsius(25.0);
+
 /// A pack under a load, advanced in time on demand.
 pub struct SimPack {
     model: PackModel,
@@ -54,6 +62,7 @@ pub struct SimPack {
     load: Load,
     t: f64,
     amps: f64,
+    temperature: Celsius,
 }
 
 impl std::fmt::Debug for SimPack {
@@ -77,6 +86,8 @@ pub struct PackTruth {
     pub amps: Amps,
     /// State of charge as a fraction.
     pub soc: f64,
+    /// The pack's temperature.
+    pub temperature: Celsius,
 }
 
 impl SimPack {
@@ -89,9 +100,18 @@ impl SimPack {
             load,
             t: if t0.0.is_finite() { t0.0 } else { 0.0 },
             amps: 0.0,
+            temperature: ROOM_TEMPERATURE,
         };
         pack.amps = (pack.load)(pack.t);
         pack
+    }
+
+    /// The same pack at temperature `t` (default [`ROOM_TEMPERATURE`]).
+    pub fn at_temperature(self, t: Celsius) -> Self {
+        Self {
+            temperature: t,
+            ..self
+        }
     }
 
     /// Integrates the pack up to `t` and returns its state there.
@@ -118,6 +138,7 @@ impl SimPack {
             volts: Volts(self.state.terminal_voltage(&self.model, self.amps)),
             amps: Amps(self.amps),
             soc: self.state.soc,
+            temperature: self.temperature,
         }
     }
 }
@@ -238,6 +259,11 @@ impl SimControl {
         });
     }
 
+    /// Sets the pack's temperature from the next transaction on.
+    pub fn set_temperature(&self, t: Celsius) {
+        lock(&self.shared).pack.temperature = t;
+    }
+
     /// Removes every fault.
     pub fn clear_faults(&self) {
         lock(&self.shared).faults.clear();
@@ -305,6 +331,7 @@ pub struct SimAd7997<C> {
     address: u8,
     voltage: Channel,
     current: Channel,
+    thermistor: Option<(Channel, Thermistor)>,
     sensors: SensorModel,
     clock: C,
     rng: StdRng,
@@ -339,8 +366,9 @@ pub fn sensor_chain(adc: &AdcConfig, errors: &SensorModel) -> SensorModel {
 impl<C: Clock> SimAd7997<C> {
     /// A chip at `adc.address` with the pack on `adc.voltage_channel` and
     /// the sensor on `adc.current_channel`, read through `sensors`
-    /// (see [`sensor_chain`]); `seed` fixes the noise. Channels out of
-    /// range fall back to VIN1 and VIN2.
+    /// (see [`sensor_chain`]), and the thermistor of `adc.temperature` on
+    /// its channel; `seed` fixes the noise. Channels out of range fall back
+    /// to VIN1 and VIN2 (a thermistor that does not validate is left out).
     pub fn new(
         adc: &AdcConfig,
         sensors: SensorModel,
@@ -358,6 +386,10 @@ impl<C: Clock> SimAd7997<C> {
             address: adc.address,
             voltage: adc.voltage_input().unwrap_or(Channel::Vin1),
             current: adc.current_input().unwrap_or(Channel::Vin2),
+            thermistor: adc
+                .temperature
+                .as_ref()
+                .and_then(|t| Some((Channel::from_number(t.channel)?, Thermistor::new(t).ok()?))),
             sensors,
             clock,
             rng: StdRng::seed_from_u64(seed),
@@ -379,6 +411,13 @@ impl<C: Clock> SimAd7997<C> {
             self.sensors.voltage_code(truth.volts.0, &mut self.rng)
         } else if ch == self.current {
             self.sensors.current_code(truth.amps.0, &mut self.rng)
+        } else if let Some((_, t)) = self.thermistor.as_ref().filter(|(c, _)| *c == ch) {
+            let code = t.code_at(truth.temperature).floor();
+            if code.is_finite() {
+                code.clamp(0.0, 1023.0) as u16
+            } else {
+                0
+            }
         } else {
             0
         };
