@@ -224,6 +224,7 @@ fn main() {
             profile: &case.profile,
             cell_volts: case.cells.as_deref(),
             data: case.data,
+            temperature: None,
         });
         let mut header = Identity::new(SystemId(SYSTEM_ID), ComponentId::BATTERY).header();
         header.sequence = seq as u8;

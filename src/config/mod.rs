@@ -66,6 +66,12 @@ pub struct BatteryConfig {
     /// Charge-state thresholds overriding the profile's.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub thresholds: Option<Thresholds>,
+    /// The pack temperature (°C) the estimator assumes where nothing
+    /// measures it: no `[adc.temperature]`, or the autopilot as the sensor
+    /// saying "unknown". A failed thermistor is unknown, not this; it is
+    /// never sent as BATTERY_STATUS `temperature`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub temperature_c: Option<f64>,
 }
 
 impl Default for BatteryConfig {
@@ -75,6 +81,7 @@ impl Default for BatteryConfig {
             profile_file: None,
             packs_parallel: None,
             thresholds: None,
+            temperature_c: None,
         }
     }
 }
@@ -231,6 +238,9 @@ impl Config {
                 "battery.packs_parallel",
                 format!("must be 1 to 16, got {n}"),
             ));
+        }
+        if let Some(t) = self.battery.temperature_c {
+            check_range("battery.temperature_c", t, -40.0, 85.0)?;
         }
         if let Some(th) = &self.battery.thresholds {
             th.validate().map_err(|e| e.within("battery.thresholds"))?;

@@ -22,6 +22,8 @@
 //! - `offboard`: PX4's set-point stream before OFFBOARD (which PX4 needs
 //!   to accept the switch) and socpilot's own request for it.
 //! - `over_range`: inputs at full scale, counted and said (rate-limited).
+//! - `temperature`: the pack's temperature, measured or fixed, and the
+//!   thermistor's faults (said as over-range inputs are).
 
 pub mod authority;
 mod commands;
@@ -31,6 +33,7 @@ mod over_range;
 mod setup;
 pub use setup::guided_timeout_param;
 mod spikes;
+mod temperature;
 
 use mavlink::MavHeader;
 use mavlink::dialects::common::{MavCmd, MavMessage, MavResult, MavSeverity};
@@ -241,6 +244,7 @@ pub struct Controller {
     /// When the watched parameters were last read again.
     params_refreshed: Option<Seconds>,
     over_range: over_range::OverRange,
+    temperature: temperature::Temperature,
 }
 
 impl Controller {
@@ -307,6 +311,7 @@ impl Controller {
             flight_time_trap: setup::FlightTimeTrap::default(),
             params_refreshed: None,
             over_range: over_range::OverRange::new(&c.adc, settings.profile.cells()),
+            temperature: temperature::Temperature::new(c),
             settings,
         }
     }
@@ -345,6 +350,12 @@ impl Controller {
     /// Samples whose voltage or current input sat at full scale so far.
     pub fn over_range_samples(&self) -> u64 {
         self.over_range.total()
+    }
+
+    /// Samples whose thermistor reading was faulty (open, shorted, out of
+    /// range) so far.
+    pub fn temperature_faults(&self) -> u64 {
+        self.temperature.faults()
     }
 
     /// The newest usable sample's time.
@@ -398,6 +409,7 @@ impl Controller {
     pub fn on_sample(&mut self, sample: &Sample) {
         self.samples += 1;
         self.over_range.on_sample(sample);
+        let sample = &self.temperature.on_sample(sample);
         self.last_sample_valid = sample.is_usable();
         if self.last_sample_valid {
             self.last_good_sample = Some(sample.t);
@@ -468,11 +480,13 @@ impl Controller {
         {
             return None;
         }
+        let mut temperature = None;
         let (volts, amps) = match msg {
             MavMessage::BATTERY_STATUS(b)
                 if b.id == self.settings.config.sensor.mavlink_battery_id =>
             {
                 self.battery_status_seen = Some(now);
+                temperature = messages::battery_status_temperature(b);
                 messages::battery_status_reading(b)
             }
             MavMessage::SYS_STATUS(s)
@@ -497,7 +511,8 @@ impl Controller {
             now,
             Volts(volts.unwrap_or(f64::NAN)),
             Amps(amps.unwrap_or(f64::NAN)),
-        );
+        )
+        .with_temperature(temperature);
         if volts.is_none() || amps.is_none() {
             sample.validity = Err(crate::sample::InvalidReason::NotFinite);
         }
@@ -783,6 +798,9 @@ impl Controller {
         for text in self.over_range.take_reports() {
             self.statustext(MavSeverity::MAV_SEVERITY_ERROR, &text, out);
         }
+        for text in self.temperature.take_reports() {
+            self.statustext(MavSeverity::MAV_SEVERITY_WARNING, &text, out);
+        }
     }
 
     /// Hands control back cleanly: the RC channel released, the hover
@@ -941,6 +959,7 @@ impl Controller {
             profile: &self.settings.profile,
             cell_volts: None,
             data: self.data_health(now),
+            temperature: self.temperature.measured(now, self.stale_limit_s),
         };
         self.send(self.battery, telemetry::battery_status(&report), out);
         out.push(Action::Observe(Observation::BatteryStatus {

@@ -19,9 +19,10 @@ use crate::sample::{InvalidReason, Sample};
 /// At most one STATUSTEXT per input in this many seconds.
 pub const REPORT_EVERY_S: f64 = 60.0;
 
-/// One input's episodes and counts.
+/// One input's episodes and counts (the thermistor's faults are tallied
+/// the same way).
 #[derive(Debug, Clone, Default)]
-struct Tally {
+pub(super) struct Tally {
     in_episode: bool,
     last_report_s: Option<f64>,
     since_report: u64,
@@ -29,10 +30,15 @@ struct Tally {
 }
 
 impl Tally {
+    /// Samples noted as faulty so far.
+    pub(super) fn total(&self) -> u64 {
+        self.total
+    }
+
     /// Notes whether `sample` was over range on this input; `Some(count)`
     /// when a report is due, with the samples over range since the last
     /// report (this one included) when there was one.
-    fn note(&mut self, over: bool, t: f64) -> Option<Option<u64>> {
+    pub(super) fn note(&mut self, over: bool, t: f64) -> Option<Option<u64>> {
         if !over {
             self.in_episode = false;
             return None;
@@ -129,8 +135,14 @@ mod tests {
     /// A default front-end's sample at `t` from one conversion.
     fn sample(t: f64, voltage: u16, current: u16) -> Sample {
         let s = Config::defaults();
-        FrontEnd::new(&s.config.adc, s.profile.cells())
-            .sample(Seconds(t), &[RawCounts { voltage, current }])
+        FrontEnd::new(&s.config.adc, s.profile.cells()).sample(
+            Seconds(t),
+            &[RawCounts {
+                voltage,
+                current,
+                temperature: None,
+            }],
+        )
     }
 
     /// 16 V and 10 A on the default front-end.

@@ -823,7 +823,8 @@ mod tests {
                 sample.raw,
                 Some(RawCounts {
                     voltage: 700,
-                    current: 512
+                    current: 512,
+                    temperature: None,
                 })
             );
             times.push(sample.t.0);

@@ -320,6 +320,11 @@ impl Thermistor {
         })
     }
 
+    /// The plausible range, `min_c` to `max_c`.
+    pub fn range(&self) -> (Celsius, Celsius) {
+        (Celsius(self.min_c), Celsius(self.max_c))
+    }
+
     /// The NTC's resistance for a pin at `fraction` of REFIN.
     pub fn resistance_for(&self, fraction: f64) -> Ohms {
         let x = fraction;

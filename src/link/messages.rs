@@ -778,6 +778,14 @@ pub fn command_message(cmd: &Command, ctx: &CommandContext) -> Result<MavMessage
     }
 }
 
+/// The pack temperature in an autopilot's BATTERY_STATUS (cdegC; INT16_MAX
+/// is unknown).
+pub fn battery_status_temperature(
+    b: &mavlink::dialects::common::BATTERY_STATUS_DATA,
+) -> Option<crate::units::Celsius> {
+    (b.temperature != i16::MAX).then(|| crate::units::Celsius(f64::from(b.temperature) / 100.0))
+}
+
 /// The pack voltage and current an autopilot's BATTERY_STATUS carries, V
 /// and A; None where it says "unknown". The voltage is the sum of
 /// `voltages[]` up to the first UINT16_MAX, then of `voltages_ext` up to

@@ -34,6 +34,7 @@ use super::ids::{ComponentId, Identity, SystemId};
 use super::messages::component_heartbeat;
 use crate::battery::estimator::{ChargeState, Estimate, Faults, SocStatus};
 use crate::battery::profile::Profile;
+use crate::units::Celsius;
 
 /// BATTERY_STATUS `voltages[]`: no cell in this slot (or no voltage known).
 pub const NO_CELL_MV: u16 = u16::MAX;
@@ -41,7 +42,7 @@ pub const NO_CELL_MV: u16 = u16::MAX;
 pub const MAX_SLOT_MV: u16 = u16::MAX - 1;
 /// BATTERY_STATUS `current_battery`: not measured.
 pub const UNKNOWN_CURRENT_CA: i16 = -1;
-/// BATTERY_STATUS `temperature`: unknown (socpilot has no pack thermistor).
+/// BATTERY_STATUS `temperature`: unknown (no thermistor, or it failed).
 pub const UNKNOWN_TEMPERATURE_CDEGC: i16 = i16::MAX;
 /// BATTERY_INFO `state_of_health`: not provided (the spec's "-1" in a
 /// uint8_t field, i.e. UINT8_MAX).
@@ -80,6 +81,9 @@ pub struct BatteryReport<'a> {
     /// is sent.
     pub cell_volts: Option<&'a [f64]>,
     pub data: DataHealth,
+    /// The pack's measured temperature (a thermistor, the autopilot's
+    /// battery), None when unknown: never an assumed value.
+    pub temperature: Option<Celsius>,
 }
 
 impl BatteryReport<'_> {
@@ -206,11 +210,21 @@ pub fn current_centiamps(amps: f64) -> i16 {
     }
 }
 
+/// BATTERY_STATUS `temperature` in cdegC: INT16_MAX when unknown (or not a
+/// number), saturating at ±327.66 °C so a measurement never reads as
+/// unknown.
+pub fn temperature_cdegc(t: Option<Celsius>) -> i16 {
+    t.and_then(|t| round_clamp(t.0 * 100.0, f64::from(i16::MIN), f64::from(i16::MAX - 1)))
+        .map_or(UNKNOWN_TEMPERATURE_CDEGC, |c| c as i16)
+}
+
 /// BATTERY_STATUS for the estimate. See the module docs for charge state
 /// and faults. While the data are not fresh the measured fields (voltages,
 /// current, time remaining) are sent as unknown rather than repeating old
 /// figures; the SOC, consumed charge and energy stay: they are still the
 /// best figures there are, and FAILED says they are not being updated.
+/// The temperature is sent as given: a thermistor's reading stands while
+/// the voltage or current is invalid, and the caller drops an old one.
 pub fn battery_status(r: &BatteryReport<'_>) -> MavMessage {
     let e = r.estimate;
     let data = r.health();
@@ -250,7 +264,7 @@ pub fn battery_status(r: &BatteryReport<'_>) -> MavMessage {
     MavMessage::BATTERY_STATUS(BATTERY_STATUS_DATA {
         current_consumed: count(e.consumed_mah),
         energy_consumed: count(e.energy_wh * 36.0),
-        temperature: UNKNOWN_TEMPERATURE_CDEGC,
+        temperature: temperature_cdegc(r.temperature),
         voltages,
         current_battery,
         id: r.id,
@@ -605,6 +619,7 @@ mod tests {
             profile,
             cell_volts: cells,
             data,
+            temperature: None,
         });
         let (header, back) = round_trip(&msg);
         assert_eq!(header.component_id, 180);
@@ -616,6 +631,37 @@ mod tests {
     }
 
     const NONE: [u16; 9] = [NO_CELL_MV; 9];
+
+    #[test]
+    fn battery_status_carries_a_measured_temperature_and_int16_max_when_unknown() {
+        let p = zippy();
+        let e = estimate();
+        let with = |temperature, data| {
+            let msg = battery_status(&BatteryReport {
+                id: 0,
+                estimate: &e,
+                profile: &p,
+                cell_volts: None,
+                data,
+                temperature,
+            });
+            let (_, back) = round_trip(&msg);
+            match back {
+                MavMessage::BATTERY_STATUS(d) => d.temperature,
+                other => panic!("{other:?}"),
+            }
+        };
+        // 31.46 °C is 3146 cdegC, -12.344 °C rounds to -1234.
+        assert_eq!(with(Some(Celsius(31.46)), DataHealth::Fresh), 3146);
+        assert_eq!(with(Some(Celsius(-12.344)), DataHealth::Fresh), -1234);
+        // A thermistor's reading stands while the voltage is invalid.
+        assert_eq!(with(Some(Celsius(31.46)), DataHealth::Invalid), 3146);
+        assert_eq!(with(None, DataHealth::Fresh), i16::MAX);
+        // Never a number that reads as unknown, never a wrapped one.
+        assert_eq!(temperature_cdegc(Some(Celsius(400.0))), i16::MAX - 1);
+        assert_eq!(temperature_cdegc(Some(Celsius(-400.0))), i16::MIN);
+        assert_eq!(temperature_cdegc(Some(Celsius(f64::NAN))), i16::MAX);
+    }
 
     #[test]
     fn battery_status_of_a_part_used_pack_fills_every_field() {

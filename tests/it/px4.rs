@@ -434,6 +434,7 @@ fn px4_battery_failsafes_act_on_socpilots_soc() {
             profile: &settings.profile,
             cell_volts: None,
             data,
+            temperature: None,
         })
     };
     let mut cfg = AutopilotConfig {
