@@ -1247,6 +1247,38 @@ mod tests {
         assert!(!bad.is_usable());
     }
 
+    /// The autopilot's BATTERY_STATUS `temperature` (cdegC) comes with its
+    /// reading; INT16_MAX is unknown, and SYS_STATUS has none.
+    #[test]
+    fn the_power_module_temperature_comes_with_its_reading() {
+        let mut c = power_module_controller(0);
+        let ap = c.autopilot.header();
+        let with_temperature = |cdegc: i16| {
+            let MavMessage::BATTERY_STATUS(mut b) = battery_status(0, 15_900, 600) else {
+                unreachable!()
+            };
+            b.temperature = cdegc;
+            MavMessage::BATTERY_STATUS(b)
+        };
+        let got = c
+            .sample_from(Seconds(0.0), &ap, &with_temperature(2750))
+            .unwrap();
+        assert_eq!(got.temperature, Some(crate::units::Celsius(27.5)));
+        assert!(got.is_usable());
+        let got = c
+            .sample_from(Seconds(0.1), &ap, &with_temperature(-1050))
+            .unwrap();
+        assert_eq!(got.temperature, Some(crate::units::Celsius(-10.5)));
+        let got = c
+            .sample_from(Seconds(0.2), &ap, &with_temperature(i16::MAX))
+            .unwrap();
+        assert_eq!(got.temperature, None);
+        let got = c
+            .sample_from(Seconds(3.5), &ap, &sys_status(15_800, 700))
+            .unwrap();
+        assert_eq!(got.temperature, None);
+    }
+
     /// 20 Hz data keep the configured staleness limit; 2 Hz data widen
     /// it instead of reading as stale, up to 2 s.
     #[test]

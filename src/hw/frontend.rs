@@ -541,6 +541,45 @@ mod tests {
     }
 
     #[test]
+    fn a_thermistor_gives_the_temperature_and_its_faults_leave_the_sample_valid() {
+        use crate::hw::thermistor::TemperatureChannelConfig;
+        let adc = AdcConfig {
+            temperature: Some(TemperatureChannelConfig::beta_10k(3)),
+            ..AdcConfig::default()
+        };
+        let f = FrontEnd::new(&adc, 4);
+        let t = Seconds(0.0);
+        let c = |voltage, temperature| RawCounts {
+            voltage,
+            current: 512,
+            temperature: Some(temperature),
+        };
+        // Codes 510 and 512 average to 511: 9 980.5 Ω, 25.051 °C (worked
+        // out in the thermistor's tests).
+        let s = f.sample(t, &[c(700, 510), c(700, 512)]);
+        assert_eq!(s.validity, Ok(()));
+        assert!((s.temperature.unwrap().0 - 25.051).abs() < 1e-3, "{s:?}");
+        assert_eq!(s.raw.unwrap().temperature, Some(511));
+        // Open, shorted, 139 °C: no temperature, the sample still usable,
+        // the code kept.
+        for code in [1023, 0, 40] {
+            let s = f.sample(t, &[c(700, code)]);
+            assert_eq!(s.temperature, None, "{code}");
+            assert!(s.is_usable(), "{code}: {s:?}");
+            assert_eq!(s.raw.unwrap().temperature, Some(code));
+        }
+        // An invalid voltage does not take the temperature with it.
+        let s = f.sample(t, &[c(1023, 511)]);
+        assert_eq!(s.validity, Err(InvalidReason::VoltageOverRange));
+        assert!(s.temperature.is_some());
+        // Without a thermistor there is no temperature, whatever the codes.
+        let plain = FrontEnd::new(&AdcConfig::default(), 4);
+        let s = plain.sample(t, &[c(700, 511)]);
+        assert_eq!(s.temperature, None);
+        assert_eq!(s.raw.unwrap().temperature, None);
+    }
+
+    #[test]
     fn where_the_chain_reaches_full_scale() {
         // REFIN 5 V: code 1023 begins at 1023 / 1024 · 5 = 4.9951 V.
         let f = FrontEnd::new(&AdcConfig::default(), 4);

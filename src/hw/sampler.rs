@@ -837,6 +837,45 @@ mod tests {
     }
 
     #[test]
+    fn a_thermistor_input_joins_the_sequence_and_its_temperature_the_sample() {
+        use crate::hw::thermistor::TemperatureChannelConfig;
+        let adc = AdcConfig {
+            oversample: 1,
+            temperature: Some(TemperatureChannelConfig::beta_10k(3)),
+            ..AdcConfig::default()
+        };
+        let tx = [
+            // VIN1 + VIN2 + VIN3 + FLTR = 0x0078.
+            T::write(A, vec![0x03, 0x00]),
+            T::write(A, vec![0x02, 0x00, 0x78]),
+            T::write_read(A, vec![0x02], vec![0x00, 0x78]),
+            // VIN1 700, VIN2 512, VIN3 code 511 (0x2000 | 511 << 2 = 0x27FC).
+            T::write_read(A, vec![0x70], vec![0x0A, 0xF0, 0x18, 0x00, 0x27, 0xFC]),
+            // The thermistor open: full scale (0x2FFC).
+            T::write_read(A, vec![0x70], vec![0x0A, 0xF0, 0x18, 0x00, 0x2F, 0xFC]),
+        ];
+        let clock = Arc::new(ManualClock::new(0.0));
+        let mut s = Sampler::new(
+            Mock::new(&tx),
+            &adc,
+            &SamplingConfig::default(),
+            4,
+            clock.clone(),
+        )
+        .unwrap();
+        let (sample, _, _) = first_sample(&s.step());
+        assert!(sample.is_usable(), "{sample:?}");
+        assert_eq!(sample.raw.unwrap().temperature, Some(511));
+        // 25.051 °C, as the thermistor's tests work out.
+        assert!((sample.temperature.unwrap().0 - 25.051).abs() < 1e-3);
+        let (sample, _, _) = first_sample(&s.step());
+        assert!(sample.is_usable(), "{sample:?}");
+        assert_eq!(sample.temperature, None);
+        assert_eq!(sample.raw.unwrap().temperature, Some(1023));
+        s.release().done();
+    }
+
+    #[test]
     fn a_failed_transfer_is_retried_after_reconfiguring() {
         let nack = ErrorKind::NoAcknowledge(NoAcknowledgeSource::Address);
         let mut tx = init();

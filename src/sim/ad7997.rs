@@ -679,6 +679,56 @@ mod tests {
     }
 
     #[test]
+    fn the_thermistor_reads_the_packs_temperature_through_the_sampler() {
+        use crate::hw::sampler::{Sampler, SamplerEvent, SamplingConfig};
+        use crate::hw::thermistor::TemperatureChannelConfig;
+        let clock = Arc::new(ManualClock::new(0.0));
+        let adc = AdcConfig {
+            temperature: Some(TemperatureChannelConfig::beta_10k(3)),
+            ..AdcConfig::default()
+        };
+        let profile = Profile::builtin("zippy-5000-4s").unwrap();
+        let pack = SimPack::new(
+            &profile,
+            Mismatch::NONE,
+            1.0,
+            Seconds(0.0),
+            Box::new(|_| 0.0),
+        )
+        .at_temperature(Celsius(40.0));
+        let (chip, ctl) =
+            SimAd7997::new(&adc, sensor_chain(&adc, &quiet()), pack, clock.clone(), 7);
+        let mut s = Sampler::new(chip, &adc, &SamplingConfig::default(), 4, clock).unwrap();
+        let mut read = || match s.step()[0] {
+            SamplerEvent::Sample { sample, .. } => sample,
+            other => panic!("{other:?}"),
+        };
+        // 40 °C: 5 758 Ω, 0.3654 of REFIN, code 374; read back as its
+        // step's middle, 39.96 °C.
+        let got = read();
+        assert!(got.is_usable(), "{got:?}");
+        assert_eq!(got.raw.unwrap().temperature, Some(374));
+        let t = got.temperature.unwrap().0;
+        assert!((t - 40.0).abs() < 0.1, "{t}");
+        assert_eq!(ctl.truth().temperature, Celsius(40.0));
+        // A colder pack, then an open thermistor (the input pulled to full
+        // scale): unknown, and the voltage and current still usable.
+        ctl.set_temperature(Celsius(-5.0));
+        let t = read().temperature.unwrap().0;
+        assert!((t + 5.0).abs() < 0.2, "{t}");
+        ctl.inject(
+            Fault::StuckCode {
+                channel: Channel::Vin3,
+                code: 1023,
+            },
+            None,
+        );
+        let got = read();
+        assert!(got.is_usable(), "{got:?}");
+        assert_eq!(got.temperature, None);
+    }
+
+    #[test]
     fn answers_like_the_datasheet_byte_for_byte() {
         let (mut c, _, _) = chip(&quiet());
         // Power-up configuration reads 0x0000; a write reads back.
