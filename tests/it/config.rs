@@ -179,3 +179,94 @@ fn enter_offboard_defaults_off_and_is_read() {
     .unwrap();
     assert!(on.config.thrust.enter_offboard);
 }
+
+/// `[adc.temperature]` on VIN3: a 10 kΩ β 3435 NTC under a 10 kΩ pull-up.
+const THERMISTOR: &str =
+    "[adc.temperature]\nchannel = 3\nbeta = 3435.0\nr25_ohm = 10000.0\nfixed_ohm = 10000.0\n";
+
+#[test]
+fn the_thermistor_and_the_fixed_temperature_are_read() {
+    use socpilot::hw::thermistor::Position;
+    let s = Config::from_toml(THERMISTOR, Path::new("test.toml")).unwrap();
+    let t = s.config.adc.temperature.expect("[adc.temperature]");
+    assert_eq!(
+        (t.channel, t.beta, t.r25_ohm),
+        (3, Some(3435.0), Some(10_000.0))
+    );
+    assert_eq!(t.position, Position::Bottom);
+    assert_eq!((t.min_c, t.max_c), (-40.0, 85.0));
+    let table = "[battery]\ntemperature_c = 15.0\n\
+                 [adc.temperature]\nchannel = 4\nfixed_ohm = 10000.0\nposition = \"top\"\n\
+                 min_c = 0.0\nmax_c = 60.0\n\
+                 table = [[0.0, 32554.0], [25.0, 10000.0], [60.0, 2488.0]]\n";
+    let s = Config::from_toml(table, Path::new("test.toml")).unwrap();
+    assert_eq!(s.config.battery.temperature_c, Some(15.0));
+    let t = s.config.adc.temperature.unwrap();
+    assert_eq!(t.position, Position::Top);
+    assert_eq!(t.table.map(|p| p.len()), Some(3));
+    // Absent: no thermistor, no fixed value.
+    let d = Config::default();
+    assert_eq!((d.adc.temperature, d.battery.temperature_c), (None, None));
+}
+
+#[test]
+fn a_broken_thermistor_section_names_its_key() {
+    let edit = |from: &str, to: &str| THERMISTOR.replace(from, to);
+    let cases = [
+        (
+            edit("channel = 3", "channel = 9"),
+            "adc.temperature.channel",
+        ),
+        (
+            edit("channel = 3", "channel = 1"),
+            "adc.temperature.channel",
+        ),
+        (
+            edit("channel = 3", "channel = 2"),
+            "adc.temperature.channel",
+        ),
+        (edit("channel = 3\n", ""), "adc.temperature.channel"),
+        (edit("beta = 3435.0", "beta = 50.0"), "adc.temperature.beta"),
+        (edit("beta = 3435.0\n", ""), "adc.temperature.beta"),
+        (edit("r25_ohm = 10000.0\n", ""), "adc.temperature.r25_ohm"),
+        (
+            edit("r25_ohm = 10000.0", "r25_ohm = -1.0"),
+            "adc.temperature.r25_ohm",
+        ),
+        (
+            edit("fixed_ohm = 10000.0", "fixed_ohm = 0.0"),
+            "adc.temperature.fixed_ohm",
+        ),
+        (
+            edit("fixed_ohm = 10000.0", "fixed_ohm = 100.0"),
+            "adc.temperature.fixed_ohm",
+        ),
+        (
+            format!("{THERMISTOR}position = \"middle\"\n"),
+            "adc.temperature.position",
+        ),
+        (
+            format!("{THERMISTOR}min_c = 50.0\nmax_c = 20.0\n"),
+            "adc.temperature.min_c",
+        ),
+        (
+            format!("{THERMISTOR}max_c = 200.0\n"),
+            "adc.temperature.max_c",
+        ),
+        (
+            format!("{THERMISTOR}table = [[0.0, 30000.0], [50.0, 3600.0]]\n"),
+            "adc.temperature.table",
+        ),
+        (
+            format!("{THERMISTOR}pullup = 10000.0\n"),
+            "adc.temperature.pullup",
+        ),
+        (
+            "[battery]\ntemperature_c = 120.0\n".to_string(),
+            "battery.temperature_c",
+        ),
+    ];
+    for (text, key) in cases {
+        assert_eq!(key_of(&text), key, "for:\n{text}");
+    }
+}
