@@ -41,6 +41,7 @@ mod sampler;
 mod signing;
 mod sim;
 mod sim_faults;
+mod temperature;
 mod unprivileged;
 mod untrusted_input;
 mod version;
