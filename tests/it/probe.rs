@@ -92,3 +92,39 @@ fn probe_sim_prints_codes_volts_and_amps_per_channel() {
         assert!((12.0..14.5).contains(&amps), "{line}");
     }
 }
+
+#[test]
+fn probe_sim_shows_the_thermistor_code_resistance_and_temperature() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = dir.path().join("ntc.toml");
+    std::fs::write(
+        &cfg,
+        "[adc.temperature]\nchannel = 3\nbeta = 3435.0\nr25_ohm = 10000.0\nfixed_ohm = 10000.0\n",
+    )
+    .unwrap();
+    let out = socpilot(&[
+        "probe",
+        "--sim",
+        "--count",
+        "1",
+        "--config",
+        cfg.to_str().unwrap(),
+    ]);
+    let stdout = text(&out.stdout);
+    assert!(out.status.success(), "{stdout}{}", text(&out.stderr));
+    let lines: Vec<&str> = stdout.lines().collect();
+    assert!(lines[0].contains("VIN3 pack thermistor"), "{stdout}");
+    // VIN1 + VIN2 + VIN3 + FLTR.
+    assert!(lines[1].contains("0x0078"), "{stdout}");
+    // The simulated pack at 25 °C: half of REFIN, code 512, about 10 kΩ.
+    let line = lines[2];
+    assert!(line.contains("VIN3 code  512.0 -> 10020 ohm -> "), "{line}");
+    let c: f64 = line
+        .split(" ohm -> ")
+        .nth(1)
+        .and_then(|r| r.split(" C").next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("{line}"));
+    assert!((c - 25.0).abs() < 0.2, "{line}");
+    assert!(line.ends_with("ok"), "{line}");
+}
