@@ -6,4 +6,5 @@ pub mod model;
 pub mod new_profile;
 pub mod profile;
 pub mod table;
+pub mod temperature;
 pub mod thrust_curve;

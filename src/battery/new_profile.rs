@@ -148,6 +148,7 @@ pub fn new_profile(p: &NewPack) -> Result<NewProfile, ProfileError> {
         model,
         thrust_curve: None,
         actuator: None,
+        temperature: None,
     };
     let profile = Profile::from_spec(spec)?;
     let text = render(&profile.spec, chem, c_rating, &kb_source);

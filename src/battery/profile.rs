@@ -6,6 +6,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::battery::table::{Monotonicity, Table};
+use crate::battery::temperature::{TemperatureModel, TemperatureSpec};
 use crate::battery::thrust_curve::{CubicBSpline, ThrustCurveSpec};
 use crate::validate::{FieldError, check_below, check_interval, check_positive, check_range};
 
@@ -322,6 +323,11 @@ pub struct ProfileSpec {
     /// The simulator's actuator on this pack.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub actuator: Option<ActuatorSpec>,
+    /// Capacity, resistance, time constants and OCV against temperature;
+    /// absent: the pack is taken to be at the temperature it was measured
+    /// at, whatever the sensor says.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub temperature: Option<TemperatureSpec>,
 }
 
 /// How the simulated actuator (the paper's motor, ESC and propeller) turns
@@ -419,6 +425,8 @@ pub struct Profile {
     pub kb: Table,
     /// SOC (%) → thrust (g) at `spec.thrust_curve.throttle`, when known.
     pub thrust_curve: Option<CubicBSpline>,
+    /// The `[temperature]` table, when the profile has one.
+    pub temperature: Option<TemperatureModel>,
 }
 
 impl Profile {
@@ -521,12 +529,17 @@ impl Profile {
             )
             .into());
         }
+        let temperature = match &spec.temperature {
+            Some(t) => Some(t.validate().map_err(|e| e.within("temperature"))?),
+            None => None,
+        };
         Ok(Self {
             spec,
             ocv,
             hysteresis,
             kb,
             thrust_curve,
+            temperature,
         })
     }
 

@@ -11,7 +11,7 @@ use crate::battery::profile::Profile;
 use crate::bench::accuracy::{Accumulator as Acc, ErrorStats};
 use crate::bench::baselines::{CoulombCounter, Px4Blend};
 use crate::sample::Sample;
-use crate::units::{Amps, Seconds, Volts};
+use crate::units::{Amps, Celsius, Seconds, Volts};
 
 /// A recorded cycle: time, terminal voltage, current (positive
 /// discharging) and the reference SOC, one entry per sample.
@@ -22,6 +22,8 @@ pub struct Recording {
     pub voltage_v: Vec<f64>,
     pub current_a: Vec<f64>,
     pub soc_ref_pct: Vec<f64>,
+    /// The cell's temperature per sample, °C (empty when not recorded).
+    pub temperature_c: Vec<f64>,
 }
 
 impl Recording {
@@ -37,6 +39,11 @@ impl Recording {
             voltage_v: pick(&self.voltage_v),
             current_a: pick(&self.current_a),
             soc_ref_pct: pick(&self.soc_ref_pct),
+            temperature_c: if self.temperature_c.is_empty() {
+                Vec::new()
+            } else {
+                pick(&self.temperature_c)
+            },
         }
     }
 
@@ -86,6 +93,11 @@ pub struct RealCase {
     /// Error statistics of socpilot over the second half of the recording
     /// alone (the part a fit on the first half never saw).
     pub socpilot_second_half: ErrorStats,
+    /// Share of the samples whose error is within twice the reported
+    /// `soc_std`.
+    pub within_2sigma: f64,
+    /// Whether socpilot was given the recorded temperature.
+    pub temperature_input: bool,
 }
 
 /// Replays `rec` through socpilot and the baselines, the current read
@@ -97,6 +109,19 @@ pub fn replay(
     rec: &Recording,
     bias: SensorBias,
 ) -> RealCase {
+    replay_with(profile, cfg, rec, bias, true)
+}
+
+/// As [`replay`]; `temperature` says whether socpilot is given the
+/// recorded temperature (the baselines never use it).
+pub fn replay_with(
+    profile: &Profile,
+    cfg: &EstimatorConfig,
+    rec: &Recording,
+    bias: SensorBias,
+    temperature: bool,
+) -> RealCase {
+    let temperature = temperature && rec.temperature_c.len() == rec.time_s.len();
     let mut ours = Estimator::new(profile, cfg);
     let mut cc = CoulombCounter::new(profile, 100.0);
     let mut px4 = Px4Blend::new(profile);
@@ -108,12 +133,20 @@ pub fn replay(
     );
     let t_half = rec.time_s.first().copied().unwrap_or(0.0) + 0.5 * rec.duration_s();
     let mut final_err = 0.0;
+    let mut within = 0usize;
     for k in 0..rec.time_s.len() {
         let (t, v) = (rec.time_s[k], rec.voltage_v[k]);
         let i = bias.apply(rec.current_a[k]);
-        let est = ours.update(&Sample::new(Seconds(t), Volts(v), Amps(i)));
+        let mut sample = Sample::new(Seconds(t), Volts(v), Amps(i));
+        if temperature {
+            sample.temperature = Some(Celsius(rec.temperature_c[k]));
+        }
+        let est = ours.update(&sample);
         let truth = rec.soc_ref_pct[k];
         let err = est.soc.0 - truth;
+        if err.abs() <= 2.0 * est.soc_std.0 {
+            within += 1;
+        }
         e_ours.add(err);
         if t >= t_half {
             e_half.add(err);
@@ -131,6 +164,8 @@ pub fn replay(
         socpilot: e_ours.stats(),
         socpilot_final_error_pp: final_err,
         socpilot_second_half: e_half.stats(),
+        within_2sigma: within as f64 / rec.time_s.len().max(1) as f64,
+        temperature_input: temperature,
     }
 }
 

@@ -32,11 +32,12 @@ pub fn read_recording(path: &Path) -> Result<Recording, LogError> {
         path,
         &Request {
             required: &[log::TIME, log::VOLTAGE, log::CURRENT, "soc_ref"],
-            optional: &[],
+            optional: &["temp_c"],
             text: &[],
             cells: Cells::Finite,
         },
     )?;
+    let temp = cols.get("temp_c").map(<[f64]>::to_vec);
     let get = |n: &str| cols.get(n).map(<[f64]>::to_vec).unwrap_or_default();
     let (t, v, i, s) = (
         get(log::TIME),
@@ -58,6 +59,9 @@ pub fn read_recording(path: &Path) -> Result<Recording, LogError> {
         rec.voltage_v.push(v[k]);
         rec.current_a.push(i[k]);
         rec.soc_ref_pct.push(s[k] * 100.0);
+        if let Some(temp) = &temp {
+            rec.temperature_c.push(temp[k]);
+        }
     }
     if rec.time_s.len() < 2 {
         return Err(LogError::TooFewPoints {
@@ -144,6 +148,7 @@ pub fn ocv_profile(ocv: &PseudoOcvFit, name: &str) -> Result<ProfileSpec, Calibr
         },
         thrust_curve: None,
         actuator: None,
+        temperature: None,
     })
 }
 
@@ -323,4 +328,292 @@ pub fn hysteresis(ocv: &PseudoOcvFit, fitted: &Profile) -> Vec<[f64; 2]> {
             [h[0], ((h[1] - ir).max(0.0) * 1e5).round() / 1e5]
         })
         .collect()
+}
+
+/// The folder names of the cold set and their chamber temperatures.
+pub const COLD_FOLDERS: [(&str, f64); 4] = [
+    ("10degC", 10.0),
+    ("0degC", 0.0),
+    ("n10degC", -10.0),
+    ("n20degC", -20.0),
+];
+
+/// The chamber temperature a folder's name says (`10degC`, `n10degC` for
+/// −10 °C, `25degC`), or None.
+pub fn folder_temperature(name: &str) -> Option<f64> {
+    let n = name.strip_suffix("degC")?;
+    let (sign, digits) = match n.strip_prefix('n') {
+        Some(d) => (-1.0, d),
+        None => (1.0, n),
+    };
+    digits.parse::<f64>().ok().map(|t| sign * t)
+}
+
+/// The one file in `dir` whose name ends with `suffix`.
+pub fn find_file(dir: &Path, suffix: &str) -> Result<Option<PathBuf>, CalibrateError> {
+    let entries = std::fs::read_dir(dir).map_err(|e| {
+        CalibrateError::Log(LogError::Unusable {
+            path: dir.display().to_string(),
+            what: e.to_string(),
+        })
+    })?;
+    let mut found: Vec<PathBuf> = entries
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| {
+            p.file_name()
+                .is_some_and(|n| n.to_string_lossy().ends_with(suffix))
+        })
+        .collect();
+    found.sort();
+    Ok(found.into_iter().next())
+}
+
+/// The C/20 and 1C tests in `dir` (`*_C20DisCh.csv`, `*_Cap_1C.csv`) at
+/// `t_c`.
+pub fn read_temperature_tests(
+    dir: &Path,
+    t_c: f64,
+) -> Result<super::temperature::TemperatureTests, CalibrateError> {
+    let need = |suffix: &str| -> Result<PathBuf, CalibrateError> {
+        find_file(dir, suffix)?.ok_or_else(|| {
+            CalibrateError::Log(LogError::Unusable {
+                path: dir.display().to_string(),
+                what: format!("no *{suffix} file"),
+            })
+        })
+    };
+    let (c20, cap) = (need("_C20DisCh.csv")?, need("_Cap_1C.csv")?);
+    let name = |p: &Path| {
+        p.file_name()
+            .map_or_else(String::new, |n| n.to_string_lossy().into_owned())
+    };
+    Ok(super::temperature::TemperatureTests {
+        t_c,
+        names: vec![name(&c20), name(&cap)],
+        c20: read_cycler(&c20)?,
+        capacity_1c: read_cycler(&cap)?,
+    })
+}
+
+/// A cycler test as a recording: from the first row to the end of the
+/// rest after its main discharge, SOC counted against `capacity_ah` from
+/// full, the cell's temperature per row.
+pub fn cycler_recording(log: &CyclerLog, capacity_ah: f64, name: &str) -> Recording {
+    let s = &log.samples;
+    let end = log
+        .main_discharge()
+        .map(|(_, last)| {
+            (last + 1..s.time_s.len())
+                .take_while(|&i| s.current_a[i] < 0.05)
+                .last()
+                .unwrap_or(last)
+        })
+        .unwrap_or(s.time_s.len() - 1);
+    let mut rec = Recording {
+        name: name.to_string(),
+        ..Recording::default()
+    };
+    let mut q = 0.0;
+    for i in 0..=end {
+        if i > 0 {
+            q += 0.5 * (s.current_a[i] + s.current_a[i - 1]) * (s.time_s[i] - s.time_s[i - 1]);
+        }
+        rec.time_s.push(s.time_s[i]);
+        rec.voltage_v.push(s.voltage_v[i]);
+        rec.current_a.push(s.current_a[i]);
+        rec.soc_ref_pct.push(100.0 * (1.0 - q / 3600.0 / capacity_ah));
+        if let Some(t) = &log.temperature_c {
+            rec.temperature_c.push(t[i]);
+        }
+    }
+    rec
+}
+
+/// One temperature's rows of the benchmark.
+#[derive(Debug, Clone)]
+pub struct TemperatureRows {
+    /// The chamber's temperature, °C.
+    pub t_c: f64,
+    /// What the fit saw of the recording replayed.
+    pub fitted_on: String,
+    /// Biased sensor with the temperature, true current with it, biased
+    /// without it.
+    pub cases: Vec<crate::bench::real_data::RealCase>,
+}
+
+/// The benchmark at every temperature of the data.
+#[derive(Debug, Clone)]
+pub struct TemperatureBenchmark {
+    pub base: RealBenchmark,
+    pub fit: super::temperature::TemperatureFit,
+    pub profile: Profile,
+    pub rows: Vec<TemperatureRows>,
+}
+
+/// Builds the 25 °C profile from `root/lg-hg2` as [`build_profile`] does,
+/// adds the `[temperature]` table fitted on the C/20 and 1C tests of
+/// `root/lg-hg2` and every folder of `root/lg-hg2-cold`, and replays every
+/// drive cycle (held out: the fit never sees one) and, where a temperature
+/// has none, its 1C test (which the fit saw).
+pub fn run_temperature_benchmark(
+    root: &Path,
+    cfg: &crate::battery::estimator::EstimatorConfig,
+) -> Result<TemperatureBenchmark, CalibrateError> {
+    use crate::bench::real_data::{SensorBias, replay_with};
+    let warm = root.join("lg-hg2");
+    let base = run_benchmark(&warm, cfg)?;
+    let reference = read_temperature_tests(&warm, 25.0)?;
+    let cold = root.join("lg-hg2-cold");
+    let mut others = Vec::new();
+    let mut dirs = Vec::new();
+    for (folder, t) in COLD_FOLDERS {
+        let dir = cold.join(folder);
+        if dir.is_dir() {
+            others.push(read_temperature_tests(&dir, t)?);
+            dirs.push((dir, t));
+        }
+    }
+    let fit = super::temperature::fit(&reference, &others, &base.cell.profile)?;
+    let mut spec = base.cell.profile.spec.clone();
+    spec.temperature = Some(fit.spec.clone());
+    let profile = Profile::from_spec(spec).map_err(|error| CalibrateError::InvalidResult {
+        path: cold.display().to_string(),
+        error,
+    })?;
+    let mut rows = Vec::new();
+    let mut replay_all = |rec: &Recording, t_c: f64, fitted_on: String| {
+        let cases = [
+            (SensorBias::ISSUE, true),
+            (SensorBias::NONE, true),
+            (SensorBias::ISSUE, false),
+        ]
+        .into_iter()
+        .map(|(b, temp)| replay_with(&profile, cfg, rec, b, temp))
+        .collect();
+        rows.push(TemperatureRows {
+            t_c,
+            fitted_on,
+            cases,
+        });
+    };
+    let (_, rec25) = build_profile(&warm)?;
+    replay_all(
+        &rec25,
+        25.0,
+        format!("first half (before {:.0} s)", base.cell.fitted_until_s),
+    );
+    for ((dir, t), tests) in dirs.iter().zip(&others) {
+        match find_file(dir, "_Mixed1.csv")? {
+            Some(path) => replay_all(&read_recording(&path)?, *t, "no".into()),
+            None => {
+                let cap = fit
+                    .measured
+                    .iter()
+                    .find(|m| m.t_c == *t)
+                    .map_or(1.0, |m| m.capacity_ah);
+                let name = tests.names[1].trim_end_matches(".csv").to_string();
+                replay_all(
+                    &cycler_recording(&tests.capacity_1c, cap, &name),
+                    *t,
+                    "yes (1C test)".into(),
+                );
+            }
+        }
+    }
+    Ok(TemperatureBenchmark {
+        base,
+        fit,
+        profile,
+        rows,
+    })
+}
+
+/// The per-temperature table.
+pub fn render_temperature_benchmark(b: &TemperatureBenchmark) -> String {
+    use crate::bench::accuracy::ErrorStats;
+    let mut s = String::from(
+        "\nSOC error at every temperature, percentage points (max / RMS), the profile with its \
+         [temperature] table\n",
+    );
+    s.push_str(&format!(
+        "{:>6} {:<14} {:<15} {:<16} {:<5} | {:>15} | {:>15} | {:>15} | {:>15} | {:>6} | target\n",
+        "temp",
+        "recording",
+        "fitted on",
+        "current sensor",
+        "temp",
+        "CC from 100 %",
+        "PX4-style blend",
+        "socpilot EKF",
+        "EKF 2nd half",
+        "in 2σ"
+    ));
+    let cell = |e: &ErrorStats| format!("{:>6.2} / {:<6.2}", e.max_pp, e.rms_pp);
+    for row in &b.rows {
+        for r in &row.cases {
+            let sensor = if r.sensor == crate::bench::real_data::SensorBias::NONE {
+                "true".to_string()
+            } else {
+                format!(
+                    "{:+.0} % {:+.0} mA",
+                    r.sensor.gain * 100.0,
+                    r.sensor.offset_a * 1000.0
+                )
+            };
+            s.push_str(&format!(
+                "{:>4.0} C {:<14} {:<15} {:<16} {:<5} | {} | {} | {} | {} | {:>5.1}% | {}\n",
+                row.t_c,
+                r.recording,
+                row.fitted_on,
+                sensor,
+                if r.temperature_input { "yes" } else { "no" },
+                cell(&r.coulomb_from_full),
+                cell(&r.px4_blend),
+                cell(&r.socpilot),
+                cell(&r.socpilot_second_half),
+                100.0 * r.within_2sigma,
+                target_word(row.t_c, r)
+            ));
+        }
+    }
+    s.push_str("fitted temperature table (cell temperature of each C/20):\n");
+    for m in &b.fit.measured {
+        s.push_str(&format!(
+            "  {:>4.0} C chamber: C/20 {:.4} Ah at {:.1} C; 1C steady resistance x{:.2} at \
+             {:.1} C, first row x{:.2} at {:.1} C\n",
+            m.t_c,
+            m.capacity_ah,
+            m.c20_cell_c,
+            m.resistance_ratio,
+            m.one_c_cell_c,
+            m.step_ratio,
+            m.step_cell_c
+        ));
+    }
+    s
+}
+
+/// The issue's target for a row: with the temperature, max ≤ 2.5 / RMS ≤
+/// 1.0 pp at 10 °C and above, ≤ 3.5 / 1.5 below, and 95 % of the samples
+/// within 2σ; without it, max ≤ 5 pp. The true current has no target.
+pub fn meets_temperature_target(t_c: f64, r: &crate::bench::real_data::RealCase) -> Option<bool> {
+    if r.sensor == crate::bench::real_data::SensorBias::NONE {
+        return None;
+    }
+    let e = &r.socpilot;
+    Some(if !r.temperature_input {
+        e.max_pp <= 5.0
+    } else if t_c >= 10.0 {
+        e.max_pp <= 2.5 && e.rms_pp <= 1.0 && r.within_2sigma >= 0.95
+    } else {
+        e.max_pp <= 3.5 && e.rms_pp <= 1.5 && r.within_2sigma >= 0.95
+    })
+}
+
+fn target_word(t_c: f64, r: &crate::bench::real_data::RealCase) -> &'static str {
+    match meets_temperature_target(t_c, r) {
+        Some(true) => "met",
+        Some(false) => "MISSED",
+        None => "-",
+    }
 }

@@ -57,6 +57,8 @@ pub struct CyclerLog {
     /// The cycler's own Ah counter (`Capacity`, negative while
     /// discharging), when the export has it.
     pub ah_counter: Option<Vec<f64>>,
+    /// The cell's temperature (`Temperature`, °C), when the export has it.
+    pub temperature_c: Option<Vec<f64>>,
     /// `Nominal Capacity` from the header block, Ah, when given.
     pub nominal_capacity_ah: Option<f64>,
     /// The line of the header row.
@@ -229,6 +231,7 @@ fn parse(buf: &[u8], path: &str) -> Result<CyclerLog, LogError> {
     );
     let c_step_time = col("Step Time");
     let c_cap = col("Capacity");
+    let c_temp = col("Temperature");
     let nominal_capacity_ah = lines[..header_idx].iter().find_map(|l| {
         let (k, v) = l.split_once(',')?;
         (k.trim() == "Nominal Capacity")
@@ -250,11 +253,12 @@ fn parse(buf: &[u8], path: &str) -> Result<CyclerLog, LogError> {
         step: Vec::new(),
         step_time_s: Vec::new(),
         ah_counter: c_cap.map(|_| Vec::new()),
+        temperature_c: c_temp.map(|_| Vec::new()),
         nominal_capacity_ah,
         header_line,
         repeats: Vec::new(),
     };
-    let mut previous: Option<&str> = None;
+    let mut previous: Option<String> = None;
     for (k, text) in lines.iter().enumerate().skip(header_idx + 1) {
         let line = k as u64 + 1;
         // The units row, and blank lines (the file ends with one).
@@ -270,6 +274,7 @@ fn parse(buf: &[u8], path: &str) -> Result<CyclerLog, LogError> {
             Some(c_i),
             c_step_time,
             c_cap,
+            c_temp,
         ]
         .into_iter()
         .flatten()
@@ -328,8 +333,18 @@ fn parse(buf: &[u8], path: &str) -> Result<CyclerLog, LogError> {
             None => 0.0,
         };
         let cap = c_cap.map(number).transpose()?;
+        let temp = c_temp.map(number).transpose()?;
+        // A repeated row is the same but for the temperature, which the
+        // cycler samples again (the cold set's exports).
+        let key: String = fields
+            .iter()
+            .enumerate()
+            .filter(|(k, _)| Some(*k) != c_temp)
+            .map(|(_, f)| *f)
+            .collect::<Vec<_>>()
+            .join(",");
         if let Some(&t0) = out.samples.time_s.last() {
-            if t == t0 && previous == Some(text.as_str()) {
+            if t == t0 && previous.as_deref() == Some(key.as_str()) {
                 out.repeats.push(line);
                 continue;
             }
@@ -345,7 +360,7 @@ fn parse(buf: &[u8], path: &str) -> Result<CyclerLog, LogError> {
                 });
             }
         }
-        previous = Some(text.as_str());
+        previous = Some(key);
         out.samples.time_s.push(t);
         out.samples.voltage_v.push(v);
         out.samples.current_a.push(-i);
@@ -354,6 +369,9 @@ fn parse(buf: &[u8], path: &str) -> Result<CyclerLog, LogError> {
         out.step.push(step);
         out.step_time_s.push(step_time);
         if let (Some(col), Some(c)) = (out.ah_counter.as_mut(), cap) {
+            col.push(c);
+        }
+        if let (Some(col), Some(c)) = (out.temperature_c.as_mut(), temp) {
             col.push(c);
         }
     }

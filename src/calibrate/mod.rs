@@ -24,6 +24,7 @@ pub mod model;
 pub mod ocv;
 pub mod plot;
 pub mod pseudo_ocv;
+pub mod temperature;
 pub mod write;
 
 use crate::battery::profile::ProfileError;

@@ -237,9 +237,20 @@ fn bench_accuracy(seed: u64, rate_hz: f64, start_soc: f64, json: bool) -> Result
 /// `bench accuracy --data DIR`: the real cell's drive cycle.
 fn bench_accuracy_data(dir: &std::path::Path, json: bool) -> Result<(), BenchError> {
     use crate::calibrate::cell;
+    let cfg = crate::battery::estimator::EstimatorConfig::default();
+    // The whole data directory: every temperature it has.
+    if dir.join("lg-hg2").is_dir() && dir.join("lg-hg2-cold").is_dir() {
+        let b = cell::run_temperature_benchmark(dir, &cfg).map_err(BenchError::Data)?;
+        return if json {
+            let all: Vec<_> = b.base.cases.iter().chain(b.rows.iter().flat_map(|r| &r.cases)).collect();
+            print(&all, true, |_| String::new())
+        } else {
+            let text = cell::render_benchmark(&b.base) + &cell::render_temperature_benchmark(&b);
+            Ok(emit(&text)?)
+        };
+    }
     let inner = dir.join("lg-hg2");
     let dir = if inner.is_dir() { inner.as_path() } else { dir };
-    let cfg = crate::battery::estimator::EstimatorConfig::default();
     let b = cell::run_benchmark(dir, &cfg).map_err(BenchError::Data)?;
     if json {
         print(&b.cases, true, |_| String::new())

@@ -74,7 +74,8 @@ pub use persist::{EstimatorSnapshot, RestoreError, STATE_NAMES, SavedEstimate, S
 use nalgebra::{SMatrix, SVector};
 use serde::{Deserialize, Serialize};
 
-use crate::battery::model::{Mismatch, PackModel};
+use crate::battery::model::{Elements, Mismatch, PackModel};
+use crate::battery::temperature::{Factors, TemperatureModel};
 use crate::battery::profile::{Profile, Thresholds};
 use crate::battery::table::{MonotoneCubic, Table};
 use crate::sample::Sample;
@@ -395,6 +396,12 @@ const MAX_OCV_OFFSET_V_PER_CELL: f64 = 0.2;
 /// outside three times its spread is not that sensor.
 pub const SENSOR_BOUND_SIGMA: f64 = 3.0;
 
+/// How much faster the resistance scale walks while the temperature is
+/// unknown to a profile that knows temperature: a pack that cools or warms
+/// in the air changes its resistance by tens of percent in minutes, and
+/// a resistance the filter has not learnt yet is otherwise read as charge.
+const UNKNOWN_TEMPERATURE_R_WALK: f64 = 10.0;
+
 /// SOC standard deviation (fraction) the filter starts from before the
 /// first voltage is weighed: wide, so the first update (linearised at the
 /// voltage's own SOC, innovation zero) sets it.
@@ -436,7 +443,17 @@ pub struct Estimator {
     rc_ratio_std: f64,
     cell_v_min: f64,
     max_current_a: f64,
+    /// Charge at 100 % at the present temperature, C: the profile's
+    /// capacity times the temperature's capacity factor.
     qc: f64,
+    /// The profile's capacity, C, at its reference temperature.
+    qc_ref: f64,
+    /// The profile's `[temperature]` table, when it has one.
+    temperature: Option<TemperatureModel>,
+    /// The factors at the present temperature (or the last known one).
+    factors: Factors,
+    /// The temperature of the last sample that had one, °C.
+    temperature_c: Option<f64>,
     /// [soc fraction, v_short V, v_long V, current offset A, current gain
     /// error, resistance scale, OCV offset V (pack)].
     x: VecN,
@@ -472,6 +489,10 @@ impl Estimator {
                 .unwrap_or(cfg.rc_ratio_std),
             cfg: cfg.clone(),
             qc: model.charge_capacity_c(),
+            qc_ref: model.charge_capacity_c(),
+            temperature: profile.temperature.clone(),
+            factors: Factors::ONE,
+            temperature_c: None,
             model,
             ocv: MonotoneCubic::new(&profile.ocv),
             hysteresis: profile.hysteresis.clone().map(|t| {
@@ -576,6 +597,7 @@ impl Estimator {
         }
         let (t, v, i) = (sample.t.0, sample.volts.0, sample.amps.0);
         let mut faults = Faults::empty();
+        self.set_temperature(sample.temperature.map(|c| c.0));
 
         // Rest detection.
         if i.abs() < self.cfg.rest_current_a {
@@ -634,6 +656,80 @@ impl Estimator {
         &self.estimate
     }
 
+    /// Moves the circuit to the temperature `t_c` (None: unknown, the last
+    /// known one stays). The charge drawn is what is conserved when the
+    /// capacity factor changes: SOC is against the capacity at the present
+    /// temperature, as the cycler's reference is, so a cell warming under
+    /// load moves its SOC by the drawn fraction times the change, smoothly
+    /// with the temperature, never by a jump of charge.
+    fn set_temperature(&mut self, t_c: Option<f64>) {
+        let (Some(model), Some(t)) = (&self.temperature, t_c.filter(|t| t.is_finite())) else {
+            return;
+        };
+        self.temperature_c = Some(t);
+        self.factors = model.factors(t);
+        let qc = self.qc_ref * self.factors.capacity;
+        if qc != self.qc && self.initialised {
+            let ratio = self.qc / qc;
+            self.x[SOC] = 1.0 - (1.0 - self.x[SOC]) * ratio;
+            for j in 0..N {
+                self.p[(SOC, j)] *= ratio;
+                self.p[(j, SOC)] *= ratio;
+            }
+        }
+        self.qc = qc;
+    }
+
+    /// Whether the profile knows temperature but the samples have not
+    /// said it (or its table is a chemistry's typical one): the resistance
+    /// and capacity may then be far from the profile's.
+    fn temperature_unknown(&self) -> bool {
+        self.temperature
+            .as_ref()
+            .is_some_and(|m| m.generic || self.temperature_c.is_none())
+    }
+
+    /// How far the capacity may be from the profile's (one standard
+    /// deviation, fraction) while the temperature is unknown: half the
+    /// table's largest capacity change.
+    fn capacity_std(&self) -> f64 {
+        match &self.temperature {
+            Some(m) if self.temperature_unknown() => {
+                let (lo, hi) = m.span_c();
+                let c = |t: f64| (1.0 - m.factors(t).capacity).abs();
+                0.5 * c(lo).max(c(hi))
+            }
+            _ => 0.0,
+        }
+    }
+
+    /// The circuit at `soc` (a fraction) at the present temperature.
+    fn elements(&self, soc: f64) -> Elements {
+        let mut el = self.model.elements(soc);
+        let f = self.factors;
+        if f != Factors::ONE {
+            el.rs *= f.resistance;
+            el.rts *= f.resistance;
+            el.rtl *= f.long_resistance;
+            el.cts *= f.tau / f.resistance;
+            el.ctl *= f.tau / f.long_resistance;
+        }
+        el
+    }
+
+    /// The OCV table's pack voltage at `soc_pct` at the present
+    /// temperature, and its slope per % SOC.
+    fn ocv_at(&self, soc_pct: f64) -> (f64, f64) {
+        let (v, slope) = (self.ocv.eval(soc_pct), self.ocv.slope(soc_pct));
+        match (&self.temperature, self.temperature_c) {
+            (Some(m), Some(t)) => {
+                let (dv, ds) = m.ocv_shift(t, soc_pct);
+                (v + dv * self.cells, slope + ds * self.cells)
+            }
+            _ => (v, slope),
+        }
+    }
+
     /// The true current for a measured one, by the estimated sensor error:
     /// measured = (1 + gain)·true + offset.
     fn true_current(&self, measured: f64) -> f64 {
@@ -676,9 +772,10 @@ impl Estimator {
             let sag = if at_rest {
                 0.0
             } else {
-                i * self.model.elements(soc).r_total()
+                i * self.elements(soc).r_total()
             };
-            soc = self.ocv.invert(v + sag - self.hysteresis_v(soc * 100.0)) / 100.0;
+            let shift = self.ocv_at(soc * 100.0).0 - self.ocv.eval(soc * 100.0);
+            soc = self.ocv.invert(v + sag - shift - self.hysteresis_v(soc * 100.0)) / 100.0;
         }
         let soc_std = if at_rest {
             START_SOC_STD_AT_REST
@@ -687,7 +784,7 @@ impl Estimator {
         };
         self.reset_state(soc, soc_std);
         if !at_rest {
-            let el = self.model.elements(soc);
+            let el = self.elements(soc);
             self.x[V_SHORT] = i * el.rts;
             self.x[V_LONG] = i * el.rtl;
             self.p[(V_SHORT, V_SHORT)] = (0.5 * i * el.rts).powi(2) + 1e-4;
@@ -702,7 +799,7 @@ impl Estimator {
     /// RC pairs discretised exactly for a current held over the step).
     fn predict(&mut self, i: f64, dt: f64) {
         let x = self.x;
-        let el = self.model.elements(x[SOC]);
+        let el = self.elements(x[SOC]);
         let a1 = (-dt / el.tau_short()).exp();
         let a2 = (-dt / el.tau_long()).exp();
         let g = 1.0 + x[I_GAIN];
@@ -737,13 +834,20 @@ impl Estimator {
             f[(k, R_SCALE)] = (1.0 - ak) * m * rk * ic;
             f[(k, mk)] = (1.0 - ak) * r * rk * ic;
         }
+        let unknown = self.temperature_unknown();
+        let r_walk = self.cfg.resistance_scale_walk
+            * if unknown {
+                UNKNOWN_TEMPERATURE_R_WALK
+            } else {
+                1.0
+            };
         let mut q = VecN::from_column_slice(&[
             (self.cfg.soc_walk_pct / 100.0).powi(2),
             self.cfg.rc_voltage_walk_v.powi(2),
             self.cfg.rc_voltage_walk_v.powi(2),
             self.cfg.current_offset_walk_a.powi(2),
             self.cfg.current_gain_walk.powi(2),
-            self.cfg.resistance_scale_walk.powi(2),
+            r_walk.powi(2),
             (self.cfg.ocv_offset_walk_v_per_cell * self.cells).powi(2),
             0.0,
             0.0,
@@ -764,6 +868,13 @@ impl Estimator {
         let moved_pct = (ic * dt / self.qc * 100.0).abs();
         if moved_pct.is_finite() {
             q[OCV_OFFSET] += self.ocv_shape_v.powi(2) * moved_pct / 10.0;
+            // A capacity known only to σ: the SOC error is σ times the
+            // fraction drawn, so its variance grows by σ²·d(drawn²).
+            let drawn = (self.consumed_c / self.qc).abs();
+            let sigma = self.capacity_std();
+            if sigma > 0.0 && drawn.is_finite() {
+                q[SOC] += sigma * sigma * 2.0 * drawn * moved_pct / 100.0;
+            }
         }
         self.p = f * self.p * f.transpose() + MatN::from_diagonal(&q);
         self.sanitise();
@@ -777,17 +888,18 @@ impl Estimator {
     /// never locked out of its measurements.
     fn correct(&mut self, v: f64, i: f64) -> bool {
         let x = self.x;
-        let el = self.model.elements(x[SOC]);
+        let el = self.elements(x[SOC]);
         let g = 1.0 + x[I_GAIN];
         let ic = (i - x[I_OFFSET]) / g;
         let r = x[R_SCALE];
         let soc_pct = x[SOC] * 100.0;
-        let predicted = self.ocv.eval(soc_pct) + self.hysteresis_v(soc_pct) + x[OCV_OFFSET]
+        let (ocv, ocv_slope) = self.ocv_at(soc_pct);
+        let predicted = ocv + self.hysteresis_v(soc_pct) + x[OCV_OFFSET]
             - x[V_SHORT]
             - x[V_LONG]
             - r * el.rs * ic;
         let mut h = RowN::zeros();
-        h[SOC] = (self.ocv.slope(soc_pct) + self.hysteresis_slope(soc_pct)) * 100.0;
+        h[SOC] = (ocv_slope + self.hysteresis_slope(soc_pct)) * 100.0;
         h[V_SHORT] = -1.0;
         h[V_LONG] = -1.0;
         h[I_OFFSET] = r * el.rs / g;
@@ -937,7 +1049,7 @@ impl Estimator {
                 self.cfg.charge_state_hysteresis_pct,
             )
         };
-        let el = self.model.elements(self.x[SOC]);
+        let el = self.elements(self.x[SOC]);
         let time_remaining_s =
             (self.avg_current > 0.1).then(|| self.x[SOC] * self.qc / self.avg_current);
         let amps = sample.amps.0;
@@ -954,7 +1066,7 @@ impl Estimator {
             soc_std: Percent(soc_std_pct),
             consumed_mah: self.consumed_c / 3.6,
             energy_wh: self.energy_j / 3600.0,
-            ocv: Volts(self.ocv.eval(soc_pct) + self.hysteresis_v(soc_pct) + self.x[OCV_OFFSET]),
+            ocv: Volts(self.ocv_at(soc_pct).0 + self.hysteresis_v(soc_pct) + self.x[OCV_OFFSET]),
             r_internal_ohm: self.x[R_SCALE]
                 * (el.rs + el.rts * self.x[SHORT_RATIO] + el.rtl * self.x[LONG_RATIO]),
             current_bias: Amps(current_bias),
