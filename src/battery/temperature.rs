@@ -238,8 +238,14 @@ mod tests {
         assert_eq!(m.factors(40.0), Factors::ONE);
         assert_eq!(m.factors(f64::NAN), Factors::ONE);
         let cold = m.factors(-30.0);
-        assert_eq!((cold.capacity, cold.resistance, cold.tau), (0.8, 8.0, 2.0));
-        assert_eq!(cold.long_resistance, 8.0);
+        for (got, want) in [
+            (cold.capacity, 0.8),
+            (cold.resistance, 8.0),
+            (cold.long_resistance, 8.0),
+            (cold.tau, 2.0),
+        ] {
+            assert!((got - want).abs() < 1e-12, "{got} against {want}");
+        }
         let mid = m.factors(-10.0);
         assert!((mid.capacity - 0.85).abs() < 1e-12);
         // Geometric between 8 and 2.

@@ -421,7 +421,8 @@ pub fn cycler_recording(log: &CyclerLog, capacity_ah: f64, name: &str) -> Record
         rec.time_s.push(s.time_s[i]);
         rec.voltage_v.push(s.voltage_v[i]);
         rec.current_a.push(s.current_a[i]);
-        rec.soc_ref_pct.push(100.0 * (1.0 - q / 3600.0 / capacity_ah));
+        rec.soc_ref_pct
+            .push(100.0 * (1.0 - q / 3600.0 / capacity_ah));
         if let Some(t) = &log.temperature_c {
             rec.temperature_c.push(t[i]);
         }
@@ -473,7 +474,7 @@ pub fn run_temperature_benchmark(
             dirs.push((dir, t));
         }
     }
-    let fit = super::temperature::fit(&reference, &others, &base.cell.profile)?;
+    let fit = super::temperature::fit(&reference, &others)?;
     let mut spec = base.cell.profile.spec.clone();
     spec.temperature = Some(fit.spec.clone());
     let profile = Profile::from_spec(spec).map_err(|error| CalibrateError::InvalidResult {

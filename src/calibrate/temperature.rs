@@ -1,12 +1,16 @@
 //! A profile's `[temperature]` table from cycler tests at several
-//! temperatures: at each, a C/20 discharge and charge (the capacity, and
-//! the OCV against the reference temperature's at the same SOC) and a 1C
-//! capacity discharge (the resistance of its first sample, 10 s into the
-//! step, and the steady-state one at the same SOC, each against the
-//! reference temperature's 1C: the first says how the series and short
-//! pair grow, the second the long pair). The time constants are left as
-//! the reference's (factor 1): a cycler export a row every 10 s does not
-//! resolve them. Pure: the caller reads the logs.
+//! temperatures: at each, a C/20 discharge (the capacity) and a 1C
+//! capacity discharge (the resistance of its first row, 10 s into the step
+//! from rest, against the reference temperature's: every resistance of the
+//! circuit is scaled by it). The steady-state 1C resistance is reported
+//! but not used: it grows less in the cold (×4.5 at −17 °C against ×6.9
+//! for the first row at −20 °C on the LG 18650HG2), and a drive cycle's
+//! sag is mostly the fast part. Not fitted: the time constants (a row
+//! every 10 s does not resolve them) and the OCV: the cold C/20 branches'
+//! mean sits 20–60 mV above the 25 °C one at the same SOC, but that is
+//! the cold cell's overpotential, not its rested voltage (used as an OCV
+//! shift it made the filter several points worse). Pure: the caller reads
+//! the logs.
 
 use crate::battery::table::{MonotoneCubic, Table};
 use crate::battery::temperature::{TemperaturePoint, TemperatureSpec};
@@ -50,11 +54,6 @@ pub struct TemperatureFit {
     pub spec: TemperatureSpec,
     pub measured: Vec<Measured>,
 }
-
-/// SOC knots the OCV shift is written at.
-const SHIFT_KNOTS: [f64; 13] = [
-    0.0, 5.0, 10.0, 20.0, 30.0, 40.0, 50.0, 60.0, 70.0, 80.0, 90.0, 95.0, 100.0,
-];
 
 /// Mean of the cell temperature over rows `first..=last` (the chamber's
 /// when the export has none).
@@ -168,17 +167,14 @@ fn log_interp(pts: &[(f64, f64)], t: f64) -> f64 {
 }
 
 /// Fits the `[temperature]` table of `others` against `reference` (the
-/// temperature `base`'s OCV, capacity and circuit were measured at). Each
-/// point is at the mean cell temperature of its C/20 discharge. The two
-/// resistance ratios are measured at the 1C test's own cell temperatures
-/// (the cell warms under 1C), interpolated in their logarithm (Arrhenius)
-/// to the point's, and split between the series-and-short part and the
-/// long pair by the base circuit: the first row sees the series, most of
-/// the short pair and a little of the long, the steady state all three.
+/// temperature the profile's OCV, capacity and circuit were measured at).
+/// Each point is at the mean cell temperature of its C/20 discharge; the
+/// first-row resistance ratio, measured at the 1C test's own cell
+/// temperature (the 10 °C set's 1C started at 3.6 °C), is interpolated in
+/// its logarithm (Arrhenius) to it.
 pub fn fit(
     reference: &TemperatureTests,
     others: &[TemperatureTests],
-    base: &crate::battery::profile::Profile,
 ) -> Result<TemperatureFit, CalibrateError> {
     let (ref_ocv, ref_cap) = c20(reference)?;
     let ref_curve = cubic(&ref_ocv.points).ok_or_else(|| {
@@ -187,8 +183,8 @@ pub fn fit(
     let (ref_r, ref_r_c) =
         steady_resistance(&reference.capacity_1c, &ref_curve, ref_cap, reference.t_c);
     let no_step = |t: f64| CalibrateError::Usage(format!("the 1C test at {t} °C has no step"));
-    let (ref_step, ref_step_c, step_dt) =
-        step_resistance(&reference.capacity_1c, reference.t_c).ok_or_else(|| no_step(reference.t_c))?;
+    let (ref_step, ref_step_c, _) = step_resistance(&reference.capacity_1c, reference.t_c)
+        .ok_or_else(|| no_step(reference.t_c))?;
     let ref_c20_c = tests_c20_temperature(reference);
     let mut measured = vec![Measured {
         t_c: reference.t_c,
@@ -199,7 +195,6 @@ pub fn fit(
         step_ratio: 1.0,
         step_cell_c: ref_step_c,
     }];
-    let mut shifts = Vec::new();
     for tests in others {
         let (ocv, cap) = c20(tests)?;
         let curve = cubic(&ocv.points).ok_or_else(|| {
@@ -224,14 +219,6 @@ pub fn fit(
         })?;
         let (step, step_c, _) =
             step_resistance(&tests.capacity_1c, tests.t_c).ok_or_else(|| no_step(tests.t_c))?;
-        let shift: Vec<[f64; 2]> = SHIFT_KNOTS
-            .iter()
-            .map(|&soc| {
-                let dv = curve.eval(soc) - ref_curve.eval(soc);
-                [soc, (dv * 1e5).round() / 1e5]
-            })
-            .collect();
-        shifts.push(shift);
         measured.push(Measured {
             t_c: tests.t_c,
             c20_cell_c: tests_c20_temperature(tests),
@@ -247,40 +234,20 @@ pub fn fit(
         v.sort_by(|a, b| a.0.total_cmp(&b.0));
         v
     };
-    let steady = sorted(|m| (m.one_c_cell_c, m.resistance_ratio.ln()));
     let first_row = sorted(|m| (m.step_cell_c, m.step_ratio.ln()));
-    // The base circuit's parts: what the first row sees of each, at full,
-    // and the steady state's, mid-pack.
-    let model = crate::battery::model::PackModel::new(base, crate::battery::model::Mismatch::NONE);
-    let (full, mid) = (model.elements(1.0), model.elements(0.5));
-    let a = full.rs + full.rts * (1.0 - (-step_dt / full.tau_short()).exp());
-    let b = full.rtl * (1.0 - (-step_dt / full.tau_long()).exp());
-    let (aa, bb) = (mid.rs + mid.rts, mid.rtl);
     let round = |x: f64, d: i32| (x * 10f64.powi(d)).round() / 10f64.powi(d);
     let reference_c = round(ref_c20_c, 1);
     let mut points: Vec<TemperaturePoint> = measured[1..]
         .iter()
-        .zip(shifts)
-        .map(|(m, shift)| {
-            let at = |pts: &[(f64, f64)]| log_interp(pts, m.c20_cell_c) / log_interp(pts, ref_c20_c);
-            let (r1, rss) = (at(&first_row), at(&steady));
-            // k_s·a + k_l·b = r1·(a + b), k_s·A + k_l·B = rss·(A + B).
-            let det = a * bb - b * aa;
-            let (c1, c2) = (r1 * (a + b), rss * (aa + bb));
-            let ks = (c1 * bb - b * c2) / det;
-            let kl = (a * c2 - aa * c1) / det;
-            let (ks, kl) = if ks.is_finite() && kl.is_finite() && ks > 0.2 && kl > 0.2 {
-                (ks.min(50.0), kl.min(50.0))
-            } else {
-                (rss, rss)
-            };
+        .map(|m| {
+            let r = log_interp(&first_row, m.c20_cell_c) / log_interp(&first_row, ref_c20_c);
             TemperaturePoint {
                 t_c: round(m.c20_cell_c, 1),
                 capacity: round(m.capacity_ah / ref_cap, 4),
-                resistance: round(ks, 3),
-                long_resistance: Some(round(kl, 3)),
+                resistance: round(r, 3),
+                long_resistance: None,
                 tau: 1.0,
-                ocv_shift: Some(shift),
+                ocv_shift: None,
             }
         })
         .collect();
@@ -291,9 +258,9 @@ pub fn fit(
         .collect();
     let spec = TemperatureSpec {
         source: Some(format!(
-            "socpilot calibrate temperature: capacity and OCV shift from each C/20, the series \
-             and RC resistances from each 1C's first row and steady state, against {} °C's ({}); \
-             time constants not fitted",
+            "socpilot calibrate temperature: capacity from each C/20, every resistance scaled \
+             by the 1C test's first-row resistance, against {} °C's ({}); time constants and \
+             OCV not fitted",
             reference.t_c,
             files.join(", ")
         )),

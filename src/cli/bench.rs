@@ -242,7 +242,12 @@ fn bench_accuracy_data(dir: &std::path::Path, json: bool) -> Result<(), BenchErr
     if dir.join("lg-hg2").is_dir() && dir.join("lg-hg2-cold").is_dir() {
         let b = cell::run_temperature_benchmark(dir, &cfg).map_err(BenchError::Data)?;
         return if json {
-            let all: Vec<_> = b.base.cases.iter().chain(b.rows.iter().flat_map(|r| &r.cases)).collect();
+            let all: Vec<_> = b
+                .base
+                .cases
+                .iter()
+                .chain(b.rows.iter().flat_map(|r| &r.cases))
+                .collect();
             print(&all, true, |_| String::new())
         } else {
             let text = cell::render_benchmark(&b.base) + &cell::render_temperature_benchmark(&b);

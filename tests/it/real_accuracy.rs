@@ -106,3 +106,56 @@ fn calibrate_model_on_the_drive_cycle_lowers_the_voltage_error() {
     let profile = socpilot::config::load_profile_file(&fitted).unwrap();
     assert!(profile.spec.model.rc_table.is_some());
 }
+
+/// The cold set (the same cell at 10, 0, −10 and −20 °C): the profile's
+/// `[temperature]` table fitted on the C/20 and 1C tests only, the drive
+/// cycles held out. Asserts the issue's targets that are met (0 °C with and
+/// without the temperature); −20 °C and the share within 2σ are not met
+/// and are reported by `bench accuracy --data` (README, "SOC on a real
+/// cell").
+#[test]
+fn the_cold_drive_cycle_meets_its_target_with_the_temperature() {
+    let (Some(root), Some(_)) = (measured(""), measured("lg-hg2-cold/0degC/589_Mixed1.csv")) else {
+        return;
+    };
+    let b = cell::run_temperature_benchmark(&root, &EstimatorConfig::default()).unwrap();
+    let row = b.rows.iter().find(|r| r.t_c == 0.0).expect("a 0 °C row");
+    assert_eq!(row.fitted_on, "no");
+    let [with, truth, without] = [&row.cases[0], &row.cases[1], &row.cases[2]];
+    assert!(with.temperature_input && !without.temperature_input);
+    assert!(
+        with.socpilot.max_pp <= 3.5 && with.socpilot.rms_pp <= 1.5,
+        "{with:?}"
+    );
+    assert!(truth.socpilot.max_pp <= 3.5, "{truth:?}");
+    assert!(without.socpilot.max_pp <= 5.0, "{without:?}");
+    // The temperature helps where the cold resistance would be read as
+    // charge.
+    assert!(with.socpilot.rms_pp < without.socpilot.rms_pp, "{row:?}");
+    // The fit saw the temperature's capacity: the C/20 shrinks with cold.
+    let caps: Vec<f64> = b.fit.measured.iter().map(|m| m.capacity_ah).collect();
+    assert!(caps.windows(2).all(|w| w[1] < w[0]), "{caps:?}");
+    // The 25 °C cycle is the same with the table as without it.
+    let warm = &b.rows[0].cases[0];
+    assert!((warm.socpilot.rms_pp - b.base.cases[1].socpilot.rms_pp).abs() < 0.01);
+}
+
+#[test]
+fn bench_accuracy_data_reports_every_temperature() {
+    let (Some(root), Some(_)) = (measured(""), measured("lg-hg2-cold")) else {
+        return;
+    };
+    let out = socpilot(&["bench", "accuracy", "--data", root.to_str().unwrap()]);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{stdout}");
+    for name in [
+        "551_Mixed1",
+        "589_Mixed1",
+        "610_Mixed1",
+        "571_Cap_1C",
+        "596_Cap_1C",
+    ] {
+        assert!(stdout.contains(name), "{name}: {stdout}");
+    }
+    assert!(stdout.contains("in 2σ"), "{stdout}");
+}

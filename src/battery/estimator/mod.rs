@@ -75,9 +75,9 @@ use nalgebra::{SMatrix, SVector};
 use serde::{Deserialize, Serialize};
 
 use crate::battery::model::{Elements, Mismatch, PackModel};
-use crate::battery::temperature::{Factors, TemperatureModel};
 use crate::battery::profile::{Profile, Thresholds};
 use crate::battery::table::{MonotoneCubic, Table};
+use crate::battery::temperature::{Factors, TemperatureModel};
 use crate::sample::Sample;
 use crate::units::{Amps, Percent, Seconds, Volts};
 use crate::validate::{FieldError, check_range};
@@ -775,7 +775,10 @@ impl Estimator {
                 i * self.elements(soc).r_total()
             };
             let shift = self.ocv_at(soc * 100.0).0 - self.ocv.eval(soc * 100.0);
-            soc = self.ocv.invert(v + sag - shift - self.hysteresis_v(soc * 100.0)) / 100.0;
+            soc = self
+                .ocv
+                .invert(v + sag - shift - self.hysteresis_v(soc * 100.0))
+                / 100.0;
         }
         let soc_std = if at_rest {
             START_SOC_STD_AT_REST
@@ -1227,6 +1230,74 @@ mod tests {
                 }
             }
         }
+    }
+
+    fn cold_zippy() -> Profile {
+        use crate::battery::temperature::{TemperaturePoint, TemperatureSpec};
+        let mut spec = zippy().spec;
+        spec.temperature = Some(TemperatureSpec {
+            source: None,
+            generic: false,
+            reference_c: 25.0,
+            points: vec![TemperaturePoint {
+                t_c: 0.0,
+                capacity: 0.9,
+                resistance: 3.0,
+                long_resistance: None,
+                tau: 1.0,
+                ocv_shift: None,
+            }],
+        });
+        Profile::from_spec(spec).unwrap()
+    }
+
+    /// A cold pack discharged on a square load, the temperature given (or
+    /// not): the largest SOC step between samples and the last estimate.
+    fn cold_discharge(temperature: impl Fn(f64) -> Option<f64>) -> (f64, Estimate) {
+        let profile = cold_zippy();
+        let mut truth_spec = zippy().spec;
+        truth_spec.capacity_mah *= 0.9;
+        truth_spec.model.resistance_scale *= 3.0;
+        let truth = Profile::from_spec(truth_spec).unwrap();
+        let model = PackModel::new(&truth, Mismatch::NONE);
+        let mut pack = crate::battery::model::PackState::rested(0.95);
+        let mut est = Estimator::new(&profile, &EstimatorConfig::default());
+        let mut worst = 0.0f64;
+        let mut prev: Option<f64> = None;
+        for k in 0..6000u32 {
+            let t = f64::from(k) * 0.5;
+            let i = if t < 10.0 {
+                0.0
+            } else if ((t / 60.0) as u64).is_multiple_of(2) {
+                15.0
+            } else {
+                5.0
+            };
+            let mut s = sample(t, pack.terminal_voltage(&model, i), i);
+            s.temperature = temperature(t).map(crate::units::Celsius);
+            let e = *est.update(&s);
+            if let Some(p) = prev {
+                worst = worst.max((e.soc.0 - p).abs());
+            }
+            prev = Some(e.soc.0);
+            pack.step(&model, i, 0.5);
+        }
+        (worst, *est.estimate())
+    }
+
+    #[test]
+    fn a_warming_pack_moves_its_soc_smoothly_and_an_unknown_one_is_less_certain() {
+        // Warming 0 → 5 °C over the discharge: no step larger than the
+        // charge of one sample allows (15 A · 0.5 s is 0.04 % of 5 Ah).
+        let (step, known) = cold_discharge(|t| Some(5.0 * t / 3000.0));
+        assert!(step < 0.2, "{step} pp in one sample");
+        let (_, unknown) = cold_discharge(|_| None);
+        assert!(
+            unknown.soc_std.0 > known.soc_std.0,
+            "{} vs {}",
+            unknown.soc_std.0,
+            known.soc_std.0
+        );
     }
 
     #[test]
