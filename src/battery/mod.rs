@@ -6,5 +6,6 @@ pub mod model;
 pub mod new_profile;
 pub mod profile;
 pub mod table;
+pub mod temperature;
 pub mod thrust_curve;
 pub mod usable;
