@@ -90,7 +90,10 @@ mod tests {
         let r = |soc: f64| 0.02 + 0.1 * (1.0 - soc / 100.0).powi(4);
         let cut = cutoff_soc_pct(ocv, r, 10.0, 13.0);
         let terminal = |s: f64| ocv(s) - 10.0 * r(s);
-        assert!(terminal(cut) >= 13.0 && terminal(cut - 0.02) < 13.0, "{cut}");
+        assert!(
+            terminal(cut) >= 13.0 && terminal(cut - 0.02) < 13.0,
+            "{cut}"
+        );
     }
 
     #[test]

@@ -171,7 +171,11 @@ fn log_interp(pts: &[(f64, f64)], t: f64) -> f64 {
 /// Each point is at the mean cell temperature of its C/20 discharge; the
 /// first-row resistance ratio, measured at the 1C test's own cell
 /// temperature (the 10 °C set's 1C started at 3.6 °C), is interpolated in
-/// its logarithm (Arrhenius) to it.
+/// its logarithm (Arrhenius) to it. The RC time constants take the same
+/// factor: the processes behind them (charge transfer, diffusion) slow
+/// down in the cold much as the resistances grow, and a cold cell
+/// recovering at a warm one's pace would have its slow recovery in every
+/// rest read as lost charge.
 pub fn fit(
     reference: &TemperatureTests,
     others: &[TemperatureTests],
@@ -246,7 +250,7 @@ pub fn fit(
                 capacity: round(m.capacity_ah / ref_cap, 4),
                 resistance: round(r, 3),
                 long_resistance: None,
-                tau: 1.0,
+                tau: round(r, 3),
                 ocv_shift: None,
             }
         })
