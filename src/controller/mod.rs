@@ -586,7 +586,10 @@ impl Controller {
                 }
                 TrackerEvent::Param { id, value } => self.on_param(&id, value, out),
                 TrackerEvent::ModeChanged { custom_mode } => self.on_mode_changed(custom_mode, out),
-                TrackerEvent::ArmedChanged { armed: true } => self.say_flight_time_trap(out),
+                TrackerEvent::ArmedChanged { armed: true } => {
+                    self.say_flight_time_trap(out);
+                    self.say_cold_pack(out);
+                }
                 TrackerEvent::CommandAck(ack) => self.on_command_ack(now, &ack, out),
                 _ => {}
             }
@@ -1088,6 +1091,82 @@ mod tests {
         c.battery_status(Seconds(0.01), &mut out);
         let b = battery_status_in(&out).expect("under load: at once");
         assert!((1..=100).contains(&b.battery_remaining), "{b:?}");
+    }
+
+    /// A cold pack is said at arming, with how much less it delivers at
+    /// 1C; a warm one, or one whose temperature nobody knows, is not.
+    #[test]
+    fn a_cold_pack_is_said_at_arming() {
+        use crate::battery::temperature::{TemperaturePoint, TemperatureSpec};
+        use mavlink::dialects::common::{
+            HEARTBEAT_DATA, MavAutopilot, MavModeFlag, MavState, MavType,
+        };
+        let arming_texts = |temperature_c: Option<f64>| {
+            let mut settings = crate::config::Config::defaults();
+            let mut spec = settings.profile.spec.clone();
+            spec.temperature = Some(TemperatureSpec {
+                source: None,
+                generic: false,
+                reference_c: 25.0,
+                points: vec![TemperaturePoint {
+                    t_c: -10.0,
+                    capacity: 0.9,
+                    resistance: 3.0,
+                    long_resistance: None,
+                    tau: 3.0,
+                    ocv_shift: None,
+                }],
+            });
+            settings.profile = crate::battery::profile::Profile::from_spec(spec).unwrap();
+            settings.config.battery.temperature_c = temperature_c;
+            let mut c = Controller::new(settings, Seconds(0.0));
+            for k in 1..=50 {
+                c.on_sample(&Sample::new(
+                    Seconds(f64::from(k) * 0.1),
+                    Volts(16.6),
+                    Amps(0.2),
+                ));
+            }
+            let heartbeat = |armed: bool| {
+                let mut base_mode = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED;
+                if armed {
+                    base_mode |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
+                }
+                MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+                    custom_mode: 0,
+                    mavtype: MavType::MAV_TYPE_HEXAROTOR,
+                    autopilot: MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
+                    base_mode,
+                    system_status: MavState::MAV_STATE_STANDBY,
+                    mavlink_version: 3,
+                })
+            };
+            let ap = c.autopilot.header();
+            let mut out = Vec::new();
+            c.on_message(Seconds(5.0), &ap, &heartbeat(false), &mut Vec::new());
+            c.on_message(Seconds(6.0), &ap, &heartbeat(true), &mut out);
+            let chunks: Vec<Vec<u8>> = out
+                .iter()
+                .filter_map(|a| match a {
+                    Action::Send {
+                        msg: MavMessage::STATUSTEXT(t),
+                        ..
+                    } => Some(t.text.to_vec()),
+                    _ => None,
+                })
+                .collect();
+            let joined = telemetry::join_status_text(chunks.iter().map(|c| c.as_slice()));
+            joined
+                .split("socpilot: ")
+                .filter(|t| t.contains("less usable capacity"))
+                .map(str::to_string)
+                .collect::<Vec<_>>()
+        };
+        let cold = arming_texts(Some(-8.0));
+        assert_eq!(cold.len(), 1, "{cold:?}");
+        assert!(cold[0].contains("pack at -8 °C: "), "{}", cold[0]);
+        assert!(arming_texts(Some(25.0)).is_empty());
+        assert!(arming_texts(None).is_empty());
     }
 
     /// Every release reason, the match making a new one fail to compile

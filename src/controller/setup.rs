@@ -36,6 +36,9 @@ const GUIDED_TIMEOUT_ASK_EVERY_S: f64 = 2.0;
 /// reading again bounds how long a change goes unseen.
 pub(super) const PARAM_REFRESH_S: f64 = 10.0;
 
+/// A cold pack's loss of usable capacity worth saying at arming.
+const COLD_LOSS_SAID: f64 = 0.05;
+
 /// What socpilot says while PX4 would act on a remaining flight time of 0.
 pub const FLIGHT_TIME_TRAP_TEXT: &str = "PX4 ignores socpilot's time remaining and will \
     return after take-off: set COM_FLTT_LOW_ACT 0";
@@ -296,6 +299,28 @@ impl Controller {
         self.statustext(
             MavSeverity::MAV_SEVERITY_WARNING,
             FLIGHT_TIME_TRAP_TEXT,
+            out,
+        );
+    }
+
+    /// At arming: a pack cold enough to deliver noticeably less than at
+    /// its profile's reference temperature is said before take-off, with
+    /// how much less at 1C (the pack's capacity in amperes, a multirotor's
+    /// typical hover load).
+    pub(super) fn say_cold_pack(&mut self, out: &mut Vec<Action>) {
+        let one_c = self.settings.profile.capacity_ah();
+        let Some((t, loss)) = self.pipeline.estimator().cold_capacity_loss(one_c) else {
+            return;
+        };
+        if loss < COLD_LOSS_SAID {
+            return;
+        }
+        self.statustext(
+            MavSeverity::MAV_SEVERITY_WARNING,
+            &format!(
+                "pack at {t:.0} °C: {:.0} % less usable capacity (at 1C)",
+                loss * 100.0
+            ),
             out,
         );
     }

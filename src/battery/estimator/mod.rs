@@ -78,6 +78,7 @@ use crate::battery::model::{Elements, Mismatch, PackModel};
 use crate::battery::profile::{Profile, Thresholds};
 use crate::battery::table::{MonotoneCubic, Table};
 use crate::battery::temperature::{Factors, TemperatureModel};
+use crate::battery::usable;
 use crate::sample::Sample;
 use crate::units::{Amps, Percent, Seconds, Volts};
 use crate::validate::{FieldError, check_range};
@@ -705,8 +706,12 @@ impl Estimator {
 
     /// The circuit at `soc` (a fraction) at the present temperature.
     fn elements(&self, soc: f64) -> Elements {
+        self.elements_with(self.factors, soc)
+    }
+
+    /// The circuit at `soc` (0–1) with the temperature factors `f`.
+    fn elements_with(&self, f: Factors, soc: f64) -> Elements {
         let mut el = self.model.elements(soc);
-        let f = self.factors;
         if f != Factors::ONE {
             el.rs *= f.resistance;
             el.rts *= f.resistance;
@@ -715,6 +720,47 @@ impl Estimator {
             el.ctl *= f.tau / f.long_resistance;
         }
         el
+    }
+
+    /// The charge the pack can still deliver at `load_a` before its
+    /// loaded terminal voltage reaches the profile's cell minimum, C: the
+    /// SOC above the cutoff under that load, at the present temperature
+    /// and learnt resistance, times the capacity at that temperature.
+    pub fn usable_charge_c(&self, load_a: f64) -> f64 {
+        let cut = usable::cutoff_soc_pct(
+            |soc| self.ocv_at(soc).0,
+            |soc| self.x[R_SCALE] * self.elements(soc / 100.0).r_total(),
+            load_a,
+            self.cell_v_min * self.cells,
+        );
+        ((self.x[SOC] * 100.0 - cut).max(0.0) / 100.0) * self.qc
+    }
+
+    /// How much less a full pack delivers at `load_a` at the temperature
+    /// last measured than at the profile's reference temperature, as a
+    /// fraction (0.15 = 15 % less), with that temperature; `None` without
+    /// a measured temperature or a profile that knows temperature. The
+    /// capacity and the sag both count: a cold pack holds less and reaches
+    /// the cutoff sooner.
+    pub fn cold_capacity_loss(&self, load_a: f64) -> Option<(f64, f64)> {
+        let (model, t) = (self.temperature.as_ref()?, self.temperature_c?);
+        let v_cut = self.cell_v_min * self.cells;
+        let deliverable = |f: Factors, shift: &dyn Fn(f64) -> f64| {
+            let cut = usable::cutoff_soc_pct(
+                |soc| self.ocv.eval(soc) + shift(soc),
+                |soc| self.elements_with(f, soc / 100.0).r_total(),
+                load_a,
+                v_cut,
+            );
+            (100.0 - cut) / 100.0 * f.capacity
+        };
+        let cold = deliverable(model.factors(t), &|soc| {
+            model.ocv_shift(t, soc).0 * self.cells
+        });
+        let warm = deliverable(model.factors(model.reference_c), &|soc| {
+            model.ocv_shift(model.reference_c, soc).0 * self.cells
+        });
+        (warm > 0.0).then(|| (t, (1.0 - cold / warm).max(0.0)))
     }
 
     /// The OCV table's pack voltage at `soc_pct` at the present
@@ -1053,8 +1099,11 @@ impl Estimator {
             )
         };
         let el = self.elements(self.x[SOC]);
-        let time_remaining_s =
-            (self.avg_current > 0.1).then(|| self.x[SOC] * self.qc / self.avg_current);
+        // What the average load can still draw before the cutoff, at the
+        // present temperature: not the whole SOC, which a cold pack's sag
+        // would reach the cutoff short of.
+        let time_remaining_s = (self.avg_current > 0.1)
+            .then(|| self.usable_charge_c(self.avg_current) / self.avg_current);
         let amps = sample.amps.0;
         let current_bias = amps - self.true_current(amps);
         let current_bias = if current_bias.is_finite() {
@@ -1249,6 +1298,40 @@ mod tests {
             }],
         });
         Profile::from_spec(spec).unwrap()
+    }
+
+    /// The usable charge at a load is the SOC above the loaded cutoff:
+    /// less in the cold (less capacity, more sag), and nothing said of the
+    /// cold without a measured temperature.
+    #[test]
+    fn a_cold_pack_delivers_less_at_a_load() {
+        let profile = cold_zippy();
+        let cfg = EstimatorConfig::default();
+        let at = |t: Option<f64>| {
+            let mut est = Estimator::new(&profile, &cfg);
+            for k in 0..50 {
+                let s = sample(f64::from(k) * 0.1, 16.7, 0.0)
+                    .with_temperature(t.map(crate::units::Celsius));
+                est.update(&s);
+            }
+            est
+        };
+        let (warm, cold, unknown) = (at(Some(25.0)), at(Some(0.0)), at(None));
+        let load = profile.capacity_ah(); // 1C
+        let (w, c) = (warm.usable_charge_c(load), cold.usable_charge_c(load));
+        assert!(w > 0.0 && c < 0.9 * w, "warm {w} C, cold {c} C");
+        assert!(w <= warm.qc + 1e-9);
+        let (t, loss) = cold
+            .cold_capacity_loss(load)
+            .expect("measured, and the profile knows");
+        assert_eq!(t, 0.0);
+        assert!(loss > 0.1 && loss < 0.9, "{loss}");
+        let (_, none) = warm.cold_capacity_loss(load).unwrap();
+        assert!(none.abs() < 1e-9, "{none}");
+        assert_eq!(unknown.cold_capacity_loss(load), None);
+        // More load, less usable; no load, all of it.
+        assert!(cold.usable_charge_c(2.0 * load) < c);
+        assert!((cold.usable_charge_c(0.0) - cold.x[SOC] * cold.qc).abs() / cold.qc < 0.05);
     }
 
     /// A cold pack discharged on a square load, the temperature given (or
