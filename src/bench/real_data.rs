@@ -64,6 +64,19 @@ pub struct SensorBias {
 }
 
 impl SensorBias {
+    /// How the tables name it: "true" for none, else the gain and offset.
+    pub fn label(&self) -> String {
+        if *self == Self::NONE {
+            "true".to_string()
+        } else {
+            format!(
+                "{:+.0} % {:+.0} mA",
+                self.gain * 100.0,
+                self.offset_a * 1000.0
+            )
+        }
+    }
+
     pub const NONE: Self = Self {
         gain: 0.0,
         offset_a: 0.0,
@@ -192,15 +205,7 @@ pub fn render_table(cases: &[RealCase]) -> String {
     ));
     for r in cases {
         let cell = |e: &ErrorStats| format!("{:>6.2} / {:<6.2}", e.max_pp, e.rms_pp);
-        let sensor = if r.sensor == SensorBias::NONE {
-            "true".to_string()
-        } else {
-            format!(
-                "{:+.0} % {:+.0} mA",
-                r.sensor.gain * 100.0,
-                r.sensor.offset_a * 1000.0
-            )
-        };
+        let sensor = r.sensor.label();
         s.push_str(&format!(
             "{:<16} {:<16} {:>6.1} | {} | {} | {} | {} | {}\n",
             r.recording,

@@ -179,7 +179,7 @@ fn steady_resistance(log: &CyclerLog, ocv: &MonotoneCubic, capacity_ah: f64) -> 
 }
 
 /// Mean of `pts` within ±2.5 % SOC of `soc` (None when there are none).
-fn near(pts: &[(f64, f64)], soc: f64) -> Option<f64> {
+pub(super) fn near(pts: &[(f64, f64)], soc: f64) -> Option<f64> {
     let sel: Vec<f64> = pts
         .iter()
         .filter(|p| (p.0 - soc).abs() <= 2.5)
@@ -552,15 +552,7 @@ pub fn render_temperature_benchmark(b: &TemperatureBenchmark) -> String {
     let cell = |e: &ErrorStats| format!("{:>6.2} / {:<6.2}", e.max_pp, e.rms_pp);
     for row in &b.rows {
         for r in &row.cases {
-            let sensor = if r.sensor == crate::bench::real_data::SensorBias::NONE {
-                "true".to_string()
-            } else {
-                format!(
-                    "{:+.0} % {:+.0} mA",
-                    r.sensor.gain * 100.0,
-                    r.sensor.offset_a * 1000.0
-                )
-            };
+            let sensor = r.sensor.label();
             s.push_str(&format!(
                 "{:>4.0} C {:<14} {:<15} {:<16} {:<5} | {} | {} | {} | {} | {:>5.1}% | {}\n",
                 row.t_c,

@@ -16,6 +16,7 @@ use crate::battery::table::{MonotoneCubic, Table};
 use crate::battery::temperature::{TemperaturePoint, TemperatureSpec};
 
 use super::CalibrateError;
+use super::cell::near;
 use super::cycler::CyclerLog;
 use super::pseudo_ocv::{PseudoOcvFit, fit_cycler_pseudo_ocv};
 
@@ -104,16 +105,6 @@ fn steady_resistance(
         _ => chamber_c,
     };
     (out, cell)
-}
-
-/// Mean of `pts` within ±2.5 % SOC of `soc`.
-fn near(pts: &[(f64, f64)], soc: f64) -> Option<f64> {
-    let sel: Vec<f64> = pts
-        .iter()
-        .filter(|p| (p.0 - soc).abs() <= 2.5)
-        .map(|p| p.1)
-        .collect();
-    (!sel.is_empty()).then(|| sel.iter().sum::<f64>() / sel.len() as f64)
 }
 
 fn median(mut v: Vec<f64>) -> Option<f64> {

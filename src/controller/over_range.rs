@@ -123,7 +123,7 @@ impl OverRange {
 }
 
 #[cfg(test)]
-mod tests {
+pub(super) mod tests {
     use mavlink::dialects::common::{MavMessage, MavSeverity};
 
     use super::*;
@@ -148,7 +148,8 @@ mod tests {
     /// 16 V and 10 A on the default front-end.
     const GOOD: (u16, u16) = (697, 532);
 
-    fn texts(actions: &[Action]) -> Vec<(MavSeverity, String)> {
+    /// The STATUSTEXT chunks among `actions`, with their severities.
+    pub(in crate::controller) fn texts(actions: &[Action]) -> Vec<(MavSeverity, String)> {
         actions
             .iter()
             .filter_map(|a| match a {

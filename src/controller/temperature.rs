@@ -129,6 +129,7 @@ mod tests {
 
     use super::*;
     use crate::config::Settings;
+    use crate::controller::over_range::tests::texts;
     use crate::controller::{Action, Controller};
     use crate::hw::frontend::FrontEnd;
     use crate::hw::thermistor::TemperatureChannelConfig;
@@ -156,24 +157,6 @@ mod tests {
 
     /// Thermistor code 511: 25.051 °C (see the thermistor's tests).
     const ROOM: u16 = 511;
-
-    fn statustexts(actions: &[Action]) -> Vec<(MavSeverity, String)> {
-        actions
-            .iter()
-            .filter_map(|a| match a {
-                Action::Send {
-                    msg: MavMessage::STATUSTEXT(t),
-                    ..
-                } => Some((
-                    t.severity,
-                    String::from_utf8_lossy(&t.text.to_vec())
-                        .trim_end_matches('\0')
-                        .to_string(),
-                )),
-                _ => None,
-            })
-            .collect()
-    }
 
     fn sent_temperature(actions: &[Action]) -> Option<i16> {
         actions.iter().find_map(|a| match a {
@@ -283,11 +266,11 @@ mod tests {
         for _ in 0..500 {
             t = step(&mut c, 1023, &mut actions);
         }
-        let said: Vec<_> = statustexts(&actions)
+        let said: Vec<_> = texts(&actions)
             .into_iter()
             .filter(|(_, text)| text.contains("thermistor"))
             .collect();
-        assert_eq!(said.len(), 1, "{:?}", statustexts(&actions));
+        assert_eq!(said.len(), 1, "{:?}", texts(&actions));
         assert_eq!(said[0].0, MavSeverity::MAV_SEVERITY_WARNING);
         assert!(
             said[0].1.starts_with("socpilot: pack thermistor open"),
